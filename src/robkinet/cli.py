@@ -1,0 +1,195 @@
+"""Command line: ``robkinet train | evaluate | sample | reproduce | demo`` (each with ``--help``).
+
+Errors a user can cause are printed as one line (``robkinet: error: …``) with exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+from pathlib import Path
+
+from .config import TrainConfig, load_config
+from .errors import RobkinetError
+
+__all__ = ["main", "build_parser"]
+
+HELD_OUT_SEED = 20_260_001  #: seed of held-out test targets (never used for training or eval)
+
+
+# -- config flags generated from the dataclass ------------------------------------------
+def _add_config_flags(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("training config (defaults in brackets)")
+    for f in dataclasses.fields(TrainConfig):
+        flag = "--" + f.name.replace("_", "-")
+        kw = {"default": argparse.SUPPRESS, "dest": f.name,
+              "help": f"{f.metadata['help']} [{f.default}]"}
+        t = str(f.type)
+        if t == "bool":
+            g.add_argument(flag, action=argparse.BooleanOptionalAction, **kw)
+        elif t.startswith("tuple"):
+            g.add_argument(flag, type=int, nargs="+", metavar="W", **kw)
+        else:
+            g.add_argument(flag, type={"int": int, "float": float}.get(t, str), **kw)
+
+
+def _config_from_args(args) -> TrainConfig:
+    base = load_config(args.config) if args.config else TrainConfig()
+    if args.resume and not args.config:
+        base = load_config(Path(args.out) / "config.json")
+    changes = {f.name: getattr(args, f.name) for f in dataclasses.fields(TrainConfig)
+               if hasattr(args, f.name)}
+    return base.replace(**changes)
+
+
+# -- verbs -----------------------------------------------------------------------------
+def cmd_train(args) -> int:
+    from .methods import make_sampler
+    from .scenarios import scenario
+    from .training import fit, summarize
+
+    config = _config_from_args(args)
+    sampler = make_sampler(config.method)
+    history = fit(sampler, scenario(config.scenario), config, out_dir=args.out,
+                  resume=args.resume, overwrite=args.overwrite, progress=not args.no_progress)
+    s = summarize(history)
+    print(f"trained {config.method} on {config.scenario} for {s['final_epoch']} epochs "
+          f"({s['train_seconds']:.1f} s): DRP {100 * s['final_drp']:.2f} %, "
+          f"accuracy {100 * s['final_accuracy']:.2f} % on {config.n_eval} eval targets, "
+          f"98 % DRP at epoch {s['epochs_to_98_drp']}; run in {args.out}")
+    return 0
+
+
+def _load(args):
+    from .pretrained import pretrained
+    from .training import load_run
+
+    if getattr(args, "pretrained", None):
+        return pretrained(args.pretrained, device=args.device)
+    return load_run(args.run, device=args.device)
+
+
+def _format_eval(ev: dict) -> str:
+    pe = ev["position_error_m"]
+    pct = "  ".join(f"{k} {1e3 * v:.4f}" for k, v in pe.items())
+    return (f"accuracy {100 * ev['accuracy']:.2f} % of {ev['n_targets']} held-out targets "
+            f"(attempts {ev['attempts']})\nposition error (mm): {pct}")
+
+
+def cmd_evaluate(args) -> int:
+    from .checkpoint import atomic_write_json
+    from .training import evaluate
+
+    args.run = args.run_dir
+    sampler = _load(args)
+    targets = sampler.scenario.sample_targets(args.n, seed=args.seed)
+    ev = evaluate(sampler, targets, attempts=args.attempts)
+    print(_format_eval(ev))
+    if args.json:
+        atomic_write_json(args.json, ev)
+    return 0
+
+
+def cmd_sample(args) -> int:
+    sampler = _load(args)
+    scn = sampler.scenario
+    target = scn.target_from_values(args.target)
+    configs, ok = sampler.sample(target)
+    res = scn.check(configs, target.to(configs))
+    q = configs[0].tolist()
+    print("configuration: " + ", ".join(
+        f"{n} = {v:+.6f}" + (f" ({math.degrees(v):+.2f} deg)" if n.startswith(("theta", "q", "psi"))
+                             else "") for n, v in zip(scn.output_names, q, strict=True)))
+    print(f"check: {'ok' if bool(ok[0]) else 'FAILED'} — position error "
+          f"{1e3 * float(res.position_error[0]):.4f} mm, {res.reasons()[0]}")
+    return 0 if bool(ok[0]) else 1
+
+
+def cmd_reproduce(args) -> int:
+    raise RobkinetError(f"reproduce {args.what}: the baseline methods (RS, ANN, DDPG) it compares "
+                        "against are not implemented yet")
+
+
+def cmd_demo(args) -> int:
+    from .demo import run_demo
+
+    report = run_demo(Path(args.out), epochs=args.epochs, progress=not args.no_progress)
+    print(f"report written to {report}")
+    return 0
+
+
+# -- parser ----------------------------------------------------------------------------
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="robkinet", description=(
+        "Kinematics-informed neural networks (RobKiNet) that sample robot configurations "
+        "inside the continuous feasible set."))
+    sub = p.add_subparsers(dest="verb", required=True, metavar="VERB")
+
+    t = sub.add_parser("train", help="train a sampler; writes a run directory",
+                       description="Train a sampler with the shared loop. The run directory gets "
+                       "config.json, a checkpoint every epoch, model.ckpt and metrics.json.")
+    t.add_argument("--out", required=True, help="run directory")
+    t.add_argument("--config", help="JSON file of config fields (e.g. a run's config.json)")
+    t.add_argument("--resume", action="store_true", help="continue the run in --out")
+    t.add_argument("--overwrite", action="store_true", help="replace a run already in --out")
+    t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_config_flags(t)
+    t.set_defaults(fn=cmd_train)
+
+    e = sub.add_parser("evaluate", help="accuracy and error percentiles of a trained run",
+                       description="Exact check on held-out targets (a fixed seed unseen in "
+                       "training or per-epoch evaluation).")
+    e.add_argument("run_dir", help="run directory written by `robkinet train`")
+    e.add_argument("--n", type=int, default=2000, help="held-out targets [2000]")
+    e.add_argument("--seed", type=int, default=HELD_OUT_SEED, help="seed of the held-out targets")
+    e.add_argument("--attempts", type=int, default=1, help="proposals per target [1]")
+    e.add_argument("--device", default="cpu", help="torch device [cpu]")
+    e.add_argument("--json", help="also write the figures to this JSON file")
+    e.set_defaults(fn=cmd_evaluate)
+
+    s = sub.add_parser("sample", help="one configuration for one target, with its check",
+                       description="Answer one target and print the exact check. Exit 1 when "
+                       "the answer fails the check (e.g. an unreachable target).")
+    src = s.add_mutually_exclusive_group(required=True)
+    src.add_argument("--pretrained", metavar="SCENARIO", help="a shipped sampler, e.g. planar2")
+    src.add_argument("--run", metavar="DIR", help="a run directory")
+    s.add_argument("--target", type=float, nargs="+", required=True, metavar="V",
+                   help="target values; planar2: X Y [YAW] in metres/radians")
+    s.add_argument("--device", default="cpu", help="torch device [cpu]")
+    s.set_defaults(fn=cmd_sample)
+
+    r = sub.add_parser("reproduce", help="the paper's tables and figures",
+                       description="Reproduce the paper's tables and figures.")
+    r.add_argument("what", choices=["table1", "table2", "figures"])
+    r.set_defaults(fn=cmd_reproduce)
+
+    d = sub.add_parser("demo", help="train RobKiNet on planar2 and write a report (~2 min)",
+                       description="Train RobKiNet on the 2-DOF arm, evaluate it on 2,000 "
+                       "held-out targets, and write report.md with plots into --out "
+                       "(the demo's own directory: its previous contents are replaced).")
+    d.add_argument("--out", default="runs/demo", help="output directory [runs/demo]")
+    d.add_argument("--epochs", type=int, default=None, help="override the demo's epochs")
+    d.add_argument("--no-progress", action="store_true", help="no progress bar")
+    d.set_defaults(fn=cmd_demo)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.fn(args)
+    except RobkinetError as exc:
+        print(f"robkinet: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("robkinet: interrupted; a run directory keeps its last complete epoch "
+              "(continue with --resume)", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,94 @@
+"""One frozen dataclass per run. Each field's ``help`` becomes its ``--help`` line in the CLI."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .errors import InvalidInputError, RunDirectoryError
+
+__all__ = ["TrainConfig", "load_config"]
+
+
+def _f(default, help: str, **kw):
+    return field(default=default, metadata={"help": help, **kw})
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything that decides a training run; saved as ``config.json`` in its run directory."""
+
+    scenario: str = _f("planar2", "scenario name")
+    method: str = _f("robkinet", "method name")
+    seed: int = _f(0, "seed of weights, training targets and batch order")
+    epochs: int = _f(60, "training epochs (one epoch = one pass over the training targets)")
+    batch_size: int = _f(256, "targets per gradient step")
+    lr: float = _f(3e-3, "peak learning rate (Adam)")
+    lr_schedule: str = _f("cosine", "learning-rate schedule: constant | cosine (to lr_min at the end)")
+    lr_min: float = _f(1e-5, "final learning rate of the cosine schedule")
+    warmup_epochs: int = _f(0, "epochs of linear warm-up before the schedule")
+    weight_decay: float = _f(0.0, "AdamW weight decay")
+    hidden: tuple[int, ...] = _f((256, 256, 256), "hidden layer widths of the MLP")
+    activation: str = _f("silu", "hidden activation: relu | tanh | silu | gelu")
+    bound: str = _f("sin", "how bounded outputs reach their limits: sin | tanh | clamp")
+    start_at_home: bool = _f(True, "untrained network answers the scenario's home configuration")
+    loss: str = _f("distance", "task loss: distance | squared | huber | tail (see methods.robkinet.task_loss)")
+    n_train: int = _f(30_000, "training targets")
+    redraw_targets: bool = _f(False, "draw new training targets every epoch instead of a fixed set")
+    n_eval: int = _f(2_000, "fixed evaluation targets used for per-epoch DRP and accuracy")
+    eval_seed: int = _f(10_001, "seed of the evaluation targets (the same for every method)")
+    device: str = _f("cpu", "torch device: cpu | cuda | cuda:N")
+    threads: int = _f(0, "torch CPU threads (0 = torch's default)")
+
+    def __post_init__(self):
+        for name in ("epochs", "batch_size", "n_train", "n_eval"):
+            if getattr(self, name) <= 0:
+                raise InvalidInputError(f"{name}: expected a positive integer, got {getattr(self, name)}")
+        if not self.lr > 0:
+            raise InvalidInputError(f"lr: expected > 0, got {self.lr}")
+        for name, valid in (("lr_schedule", ("constant", "cosine")),
+                            ("loss", ("distance", "squared", "huber", "tail")),
+                            ("bound", ("sin", "tanh", "clamp"))):
+            if getattr(self, name) not in valid:
+                raise InvalidInputError(
+                    f"{name}: unknown value {getattr(self, name)!r}; valid: {', '.join(valid)}")
+        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+
+    def replace(self, **changes) -> TrainConfig:
+        """A copy with ``changes`` applied (validated)."""
+        unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
+        if unknown:
+            raise InvalidInputError(f"unknown config fields: {', '.join(sorted(unknown))}")
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> TrainConfig:
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(data) - names
+        if unknown:
+            raise InvalidInputError(f"unknown config fields: {', '.join(sorted(unknown))}")
+        data = dict(data)
+        if "hidden" in data:
+            data["hidden"] = tuple(data["hidden"])
+        return cls(**data)
+
+
+def load_config(path: str | Path) -> TrainConfig:
+    """Read a ``config.json`` (a run's, or any JSON object of config fields)."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise RunDirectoryError(f"config file not found: {path}") from None
+    except (OSError, json.JSONDecodeError) as exc:
+        raise RunDirectoryError(f"config file {path} is not readable JSON ({exc})") from None
+    if isinstance(data, dict) and "config" in data and isinstance(data["config"], dict):
+        data = data["config"]
+    if not isinstance(data, dict):
+        raise InvalidInputError(f"config file {path}: expected a JSON object")
+    return TrainConfig.from_dict(data)

@@ -1,0 +1,29 @@
+"""Differentiable kinematics: SE(3) helpers and batched chains."""
+
+from .chains import Chain, DHChain, MobileBaseArm, PlanarChain, mount_offset
+from .transforms import (
+    compose,
+    invert,
+    make_transform,
+    pose_error,
+    rot_x,
+    rot_z,
+    rotation_angle,
+    translation,
+)
+
+__all__ = [
+    "Chain",
+    "DHChain",
+    "MobileBaseArm",
+    "PlanarChain",
+    "mount_offset",
+    "compose",
+    "invert",
+    "make_transform",
+    "pose_error",
+    "rot_x",
+    "rot_z",
+    "rotation_angle",
+    "translation",
+]

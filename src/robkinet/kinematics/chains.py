@@ -1,0 +1,201 @@
+"""Kinematic chains: batched, differentiable forward kinematics ``q (..., dof) → T (..., 4, 4)``.
+
+A chain holds its constants in float64 and casts them to the input's dtype and
+device on use (cached), so the same object serves float32 training on a GPU and
+float64 gradient checks on the CPU.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+
+from ..errors import InvalidInputError
+from ..validation import check_trailing
+from .transforms import compose, make_transform, rot_z, translation
+
+__all__ = ["Chain", "PlanarChain", "DHChain", "MobileBaseArm"]
+
+
+class Chain:
+    """Base class: a serial chain with ``dof`` joints, limits and forward kinematics.
+
+    Subclasses implement :meth:`_forward` on already-validated tensors; the public
+    :meth:`forward` checks shape and finiteness at the boundary.
+    """
+
+    name: str = "chain"
+
+    def __init__(self, lower: Sequence[float], upper: Sequence[float], joint_names: Sequence[str]):
+        lo = torch.as_tensor(lower, dtype=torch.float64)
+        hi = torch.as_tensor(upper, dtype=torch.float64)
+        if lo.shape != hi.shape or lo.dim() != 1 or len(joint_names) != lo.numel():
+            raise InvalidInputError("joint limits and names must be 1-D and of equal length")
+        if not bool((lo < hi).all()):
+            raise InvalidInputError("every lower joint limit must be below its upper limit")
+        self._lo, self._hi = lo, hi
+        self.joint_names = tuple(joint_names)
+        self._cache: dict[tuple, dict[str, torch.Tensor]] = {}
+
+    @property
+    def dof(self) -> int:
+        """Number of joints (the last dimension of ``q``)."""
+        return self._lo.numel()
+
+    @property
+    def joint_limits(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(lower, upper)``, each ``(dof,)`` float64 tensors (copies; radians or metres)."""
+        return self._lo.clone(), self._hi.clone()
+
+    def limits_like(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Joint limits in ``q``'s dtype and device, ``(dof,)`` each."""
+        c = self._constants(q)
+        return c["lo"], c["hi"]
+
+    def _constants(self, like: torch.Tensor) -> dict[str, torch.Tensor]:
+        key = (like.dtype, like.device)
+        if key not in self._cache:
+            self._cache[key] = {
+                k: v.to(dtype=like.dtype, device=like.device) for k, v in self._buffers().items()
+            }
+        return self._cache[key]
+
+    def _buffers(self) -> dict[str, torch.Tensor]:
+        return {"lo": self._lo, "hi": self._hi}
+
+    def forward(self, q) -> torch.Tensor:
+        """``q (..., dof)`` → ``T_base_ee (..., 4, 4)``, the end-effector pose in the base frame."""
+        q = check_trailing(q, "q", (self.dof,))
+        return self._forward(q)
+
+    __call__ = forward
+
+    def _forward(self, q: torch.Tensor) -> torch.Tensor:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(name={self.name!r}, dof={self.dof})"
+
+
+class PlanarChain(Chain):
+    """An n-link planar arm rotating about z; links along each link's x axis.
+
+    ``T_base_ee`` has the tip at ``(Σ lᵢ cos φᵢ, Σ lᵢ sin φᵢ, 0)`` with ``φᵢ = θ₁+…+θᵢ``
+    and rotation ``Rz(φₙ)``.
+    """
+
+    def __init__(self, lengths, lower, upper, name: str = "planar"):
+        super().__init__(lower, upper, [f"theta{i + 1}" for i in range(len(lengths))])
+        self.lengths = torch.as_tensor(lengths, dtype=torch.float64)
+        if self.lengths.numel() != self.dof or not bool((self.lengths > 0).all()):
+            raise InvalidInputError("planar chain needs one positive length per joint")
+        self.name = name
+
+    def _buffers(self):
+        return {**super()._buffers(), "lengths": self.lengths}
+
+    @property
+    def reach(self) -> float:
+        """Maximum distance of the tip from the base (m)."""
+        return float(self.lengths.sum())
+
+    def _forward(self, q):
+        lengths = self._constants(q)["lengths"]
+        phi = torch.cumsum(q, dim=-1)
+        x = (lengths * torch.cos(phi)).sum(-1)
+        y = (lengths * torch.sin(phi)).sum(-1)
+        p = torch.stack([x, y, torch.zeros_like(x)], dim=-1)
+        return make_transform(rot_z(phi[..., -1]), p)
+
+
+class DHChain(Chain):
+    """A revolute chain from a Denavit–Hartenberg table, standard or modified (Craig).
+
+    Standard: ``A_i = Rz(θᵢ+offsetᵢ) Tz(dᵢ) Tx(aᵢ) Rx(αᵢ)``.
+    Modified: ``A_i = Rx(αᵢ₋₁) Tx(aᵢ₋₁) Rz(θᵢ+offsetᵢ) Tz(dᵢ)`` (row i holds aᵢ₋₁, αᵢ₋₁).
+    ``T_base_ee = A_1 ⋯ A_n``.
+    """
+
+    def __init__(self, a, d, alpha, lower, upper, offset=None, modified: bool = False,
+                 name: str = "dh"):
+        n = len(a)
+        super().__init__(lower, upper, [f"q{i + 1}" for i in range(n)])
+        self.a = torch.as_tensor(a, dtype=torch.float64)
+        self.d = torch.as_tensor(d, dtype=torch.float64)
+        self.alpha = torch.as_tensor(alpha, dtype=torch.float64)
+        self.offset = torch.as_tensor(offset if offset is not None else [0.0] * n,
+                                      dtype=torch.float64)
+        if not all(v.shape == (n,) for v in (self.d, self.alpha, self.offset)) or n != self.dof:
+            raise InvalidInputError("DH table columns and limits must all have one entry per joint")
+        self.modified = modified
+        self.name = name
+
+    def _buffers(self):
+        return {**super()._buffers(), "a": self.a, "d": self.d, "alpha": self.alpha,
+                "offset": self.offset}
+
+    def link_transforms(self, q: torch.Tensor) -> torch.Tensor:
+        """``q (..., dof)`` → ``A (..., dof, 4, 4)``, each joint's frame in its parent's."""
+        c = self._constants(q)
+        th = q + c["offset"]
+        ct, st = torch.cos(th), torch.sin(th)
+        ca, sa = torch.cos(c["alpha"]).expand_as(th), torch.sin(c["alpha"]).expand_as(th)
+        a, d = c["a"].expand_as(th), c["d"].expand_as(th)
+        z, o = torch.zeros_like(th), torch.ones_like(th)
+        if self.modified:
+            rows = [[ct, -st, z, a], [st * ca, ct * ca, -sa, -sa * d],
+                    [st * sa, ct * sa, ca, ca * d], [z, z, z, o]]
+        else:
+            rows = [[ct, -st * ca, st * sa, a * ct], [st, ct * ca, -ct * sa, a * st],
+                    [z, sa, ca, d], [z, z, z, o]]
+        return torch.stack([torch.stack(r, dim=-1) for r in rows], dim=-2)
+
+    def _forward(self, q):
+        A = self.link_transforms(q)
+        T = A[..., 0, :, :]
+        for i in range(1, self.dof):
+            T = T @ A[..., i, :, :]
+        return T
+
+
+class MobileBaseArm(Chain):
+    """A planar mobile base (yaw ψ about world z, position x, y) carrying an arm.
+
+    ``q = (ψ, x, y, q_arm...)``; ``T_world_ee = T_world_base(ψ, x, y) · T_base_mount · T_mount_ee(q_arm)``.
+    """
+
+    def __init__(self, arm: Chain, T_base_mount: torch.Tensor, base_lower, base_upper,
+                 name: str = "mobile"):
+        super().__init__(
+            list(base_lower) + arm._lo.tolist(),
+            list(base_upper) + arm._hi.tolist(),
+            ["psi", "x", "y", *arm.joint_names],
+        )
+        if len(base_lower) != 3:
+            raise InvalidInputError("base limits are (psi, x, y)")
+        self.arm = arm
+        self.T_base_mount = torch.as_tensor(T_base_mount, dtype=torch.float64)
+        self.name = name
+
+    def _buffers(self):
+        return {**super()._buffers(), "T_base_mount": self.T_base_mount}
+
+    def base_pose(self, base: torch.Tensor) -> torch.Tensor:
+        """``base (..., 3)`` = (ψ, x, y) → ``T_world_base (..., 4, 4)``."""
+        p = torch.stack([base[..., 1], base[..., 2], torch.zeros_like(base[..., 0])], dim=-1)
+        return make_transform(rot_z(base[..., 0]), p)
+
+    def mount_pose(self, base: torch.Tensor) -> torch.Tensor:
+        """``base (..., 3)`` → ``T_world_mount (..., 4, 4)``, the arm's base frame in the world."""
+        return self.base_pose(base) @ self._constants(base)["T_base_mount"]
+
+    def _forward(self, q):
+        return compose(self.mount_pose(q[..., :3]), self.arm._forward(q[..., 3:]))
+
+
+def mount_offset(z: float) -> torch.Tensor:
+    """``T_base_mount`` for an arm mounted ``z`` metres straight above the base origin."""
+    return translation(torch.tensor([0.0, 0.0, float(z)], dtype=torch.float64))
+
+

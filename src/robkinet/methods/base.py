@@ -1,0 +1,108 @@
+"""The one interface every method implements, and the retry logic they share."""
+
+from __future__ import annotations
+
+import torch
+
+from ..config import TrainConfig
+from ..errors import InvalidInputError
+from ..scenarios import Scenario
+from ..validation import check_poses
+
+__all__ = ["Sampler"]
+
+
+class Sampler:
+    """A configuration sampler for one scenario.
+
+    Lifecycle: ``setup(scenario, config)`` builds it (weights from ``config.seed``);
+    ``fit(scenario, config)`` sets up if needed and trains with the shared loop
+    (:func:`robkinet.training.fit`); ``sample(targets, attempts)`` answers.
+
+    Subclasses implement :meth:`_build`, :meth:`propose` and, when trainable,
+    :meth:`train_epoch`, :meth:`state_dict` and :meth:`load_state_dict`.
+    """
+
+    name: str = "sampler"
+    #: whether :meth:`train_epoch` does anything
+    trainable: bool = True
+    #: whether repeated :meth:`propose` calls give different answers (so retries help)
+    stochastic: bool = False
+
+    def __init__(self):
+        self.scenario: Scenario | None = None
+        self.config: TrainConfig | None = None
+
+    # -- lifecycle ---------------------------------------------------------------
+    def setup(self, scenario: Scenario, config: TrainConfig) -> Sampler:
+        """Build the method for ``scenario`` with ``config`` (seeded by ``config.seed``)."""
+        self.scenario, self.config = scenario, config
+        self.device = torch.device(config.device)
+        torch.manual_seed(config.seed)
+        self._build()
+        return self
+
+    def fit(self, scenario: Scenario, config: TrainConfig, **loop_options) -> list[dict]:
+        """Train on ``scenario`` with ``config``; returns the per-epoch history.
+
+        ``loop_options`` go to :func:`robkinet.training.fit` (``out_dir``, ``resume``,
+        ``progress``).
+        """
+        from ..training import fit
+
+        return fit(self, scenario, config, **loop_options)
+
+    def _build(self) -> None:
+        """Create networks and optimisers from ``self.scenario`` and ``self.config``."""
+
+    # -- training ----------------------------------------------------------------
+    def train_epoch(self, targets: torch.Tensor, generator: torch.Generator, on_step=None
+                    ) -> dict:
+        """One epoch over ``targets (n, 4, 4)``; returns ``{"loss", "steps", "samples"}``.
+
+        ``on_step(module)`` is called after each backward pass (for gradient statistics).
+        """
+        return {"loss": float("nan"), "steps": 0, "samples": 0}
+
+    def state_dict(self) -> dict:
+        """Everything needed to resume training (weights, optimiser, schedule)."""
+        return {}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Inverse of :meth:`state_dict`."""
+
+    def model_state(self) -> dict:
+        """Only what :meth:`sample` needs (weights), for shipping."""
+        return self.state_dict()
+
+    # -- answering ---------------------------------------------------------------
+    def propose(self, targets: torch.Tensor) -> torch.Tensor:
+        """One configuration per target: ``targets (n, 4, 4)`` → ``(n, out_dim)`` (validated input)."""
+        raise NotImplementedError
+
+    def sample(self, targets, attempts: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
+        """``targets (n, 4, 4)`` → ``(configs (n, out_dim), ok (n,) bool)``.
+
+        A stochastic sampler re-proposes for the targets that fail the exact check, up to
+        ``attempts`` proposals per target; a deterministic one answers once.
+        """
+        if self.scenario is None:
+            raise InvalidInputError(f"{self.name}: call setup() or fit() before sample()")
+        if int(attempts) < 1:
+            raise InvalidInputError(f"attempts: expected >= 1, got {attempts}")
+        targets = check_poses(targets)
+        if targets.dim() != 3:
+            raise InvalidInputError(f"targets: expected shape (n, 4, 4), got {tuple(targets.shape)}")
+        targets = targets.to(device=self.device, dtype=torch.get_default_dtype())
+        with torch.no_grad():
+            configs = self.propose(targets)
+            ok = self.scenario.check(configs, targets).ok
+            for _ in range(int(attempts) - 1 if self.stochastic else 0):
+                todo = (~ok).nonzero().flatten()
+                if todo.numel() == 0:
+                    break
+                retry = self.propose(targets[todo])
+                passed = self.scenario.check(retry, targets[todo]).ok
+                configs[todo[passed]] = retry[passed]
+                ok[todo[passed]] = True
+        return configs, ok

@@ -1,0 +1,129 @@
+"""Network building blocks shared by the learned samplers: an MLP and a bounded output head."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from .errors import InvalidInputError
+
+__all__ = ["ACTIVATIONS", "BOUNDS", "BoundedHead", "mlp", "ConfigNet"]
+
+BOUNDS = ("sin", "tanh", "clamp")
+ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "silu": nn.SiLU, "gelu": nn.GELU}
+
+
+def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int, activation: str = "silu"
+        ) -> nn.Sequential:
+    """A plain MLP ``(…, in_dim) → (…, out_dim)`` with ``activation`` between linear layers."""
+    if activation not in ACTIVATIONS:
+        raise InvalidInputError(
+            f"unknown activation {activation!r}; valid: {', '.join(sorted(ACTIVATIONS))}")
+    layers: list[nn.Module] = []
+    dims = (in_dim, *hidden)
+    for a, b in zip(dims[:-1], dims[1:], strict=True):
+        layers += [nn.Linear(a, b), ACTIVATIONS[activation]()]
+    layers.append(nn.Linear(dims[-1], out_dim))
+    return nn.Sequential(*layers)
+
+
+class BoundedHead(nn.Module):
+    """Maps raw network outputs to configurations that lie inside the limits by construction.
+
+    * A periodic coordinate (a joint spanning one full turn) takes two raw outputs
+      ``(c, s)`` and becomes ``lo + ((atan2(s, c) − lo) mod 2π)``: no seam anywhere.
+    * A bounded coordinate takes one raw output ``u`` and becomes
+      ``mid + half · sin(u)`` (``bound="sin"``, reaches both limits at finite ``u``) or
+      ``mid + half · tanh(u)`` (``bound="tanh"``, the limits are asymptotes), or
+      ``clamp(mid + half · u)`` with a straight-through gradient (``bound="clamp"``: full
+      gradient up to and at the limits, where ``sin`` and ``tanh`` flatten out).
+
+    Shapes: raw ``(..., raw_dim)`` → configs ``(..., out_dim)``.
+    """
+
+    def __init__(self, lower: torch.Tensor, upper: torch.Tensor, periodic: tuple[bool, ...],
+                 bound: str = "sin"):
+        super().__init__()
+        if bound not in BOUNDS:
+            raise InvalidInputError(f"unknown bound {bound!r}; valid: {', '.join(BOUNDS)}")
+        self.bound = bound
+        lower = torch.as_tensor(lower, dtype=torch.float32)
+        upper = torch.as_tensor(upper, dtype=torch.float32)
+        self.register_buffer("mid", (lower + upper) / 2)
+        self.register_buffer("half_range", (upper - lower) / 2)
+        self.register_buffer("lower", lower)
+        self.register_buffer("upper", upper)
+        self.periodic = tuple(periodic)
+        self.raw_dim = sum(2 if p else 1 for p in self.periodic)
+
+    def forward(self, raw: torch.Tensor) -> torch.Tensor:
+        squash = {"sin": torch.sin, "tanh": torch.tanh, "clamp": _identity}[self.bound]
+        outs, j = [], 0
+        for i, p in enumerate(self.periodic):
+            if p:
+                ang = torch.atan2(raw[..., j + 1], raw[..., j])
+                lo = self.lower[i]
+                outs.append(lo + torch.remainder(ang - lo, 2 * math.pi))
+                j += 2
+            else:
+                outs.append(self.mid[i] + self.half_range[i] * squash(raw[..., j]))
+                j += 1
+        q = torch.stack(outs, dim=-1)
+        # the clamp keeps the guarantee exact (sin/tanh: against rounding; clamp: the bound
+        # itself); for "clamp" the gradient passes straight through it
+        clamped = torch.clamp(q, self.lower, self.upper)
+        return q + (clamped - q).detach() if self.bound == "clamp" else clamped
+
+    def raw_of(self, q: torch.Tensor) -> torch.Tensor:
+        """A raw vector ``(raw_dim,)`` that the head maps to configuration ``q (out_dim,)``."""
+        q = torch.as_tensor(q, dtype=self.mid.dtype)
+        raw = []
+        for i, p in enumerate(self.periodic):
+            if p:
+                raw += [torch.cos(q[i]), torch.sin(q[i])]
+                continue
+            x = ((q[i] - self.mid[i]) / self.half_range[i]).clamp(-0.999, 0.999)
+            raw.append({"sin": torch.asin, "tanh": torch.atanh, "clamp": _identity}[self.bound](x))
+        return torch.stack(raw)
+
+
+def _identity(x: torch.Tensor) -> torch.Tensor:
+    return x
+
+
+class ConfigNet(nn.Module):
+    """features ``(n, feature_dim)`` → configurations ``(n, out_dim)`` inside the limits."""
+
+    def __init__(self, feature_dim: int, lower, upper, periodic, hidden: tuple[int, ...],
+                 activation: str = "silu", bound: str = "sin", home=None,
+                 home_scale: float = 0.1):
+        super().__init__()
+        self.head = BoundedHead(lower, upper, periodic, bound)
+        self.body = mlp(feature_dim, hidden, self.head.raw_dim, activation)
+        if home is not None:
+            self.start_at(home, home_scale)
+
+    @torch.no_grad()
+    def start_at(self, home, scale: float = 0.1) -> None:
+        """Make the untrained network answer ≈ ``home (out_dim,)`` for every input.
+
+        For the bounded (non-periodic) outputs the last layer's bias becomes ``home``'s raw
+        vector and its weights shrink by ``scale``; periodic outputs keep their random start
+        (pinning them too would leave a winding defect — a point where the angle is undefined
+        — inside the workspace). Training then moves every target's answer away from one common,
+        non-singular configuration, so all of them descend into the same solution branch
+        (e.g. one elbow of a planar arm) instead of splitting along a seam, which a random
+        start — answers scattered around a singular configuration — tends to do.
+        """
+        last = self.body[-1]
+        rows = [j for j, p in enumerate(self._raw_periodic()) if not p]
+        last.weight[rows] *= scale
+        last.bias[rows] = self.head.raw_of(home).to(last.bias)[rows]
+
+    def _raw_periodic(self) -> list[bool]:
+        return [p for p in self.head.periodic for _ in range(2 if p else 1)]
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        return self.head(self.body(features))

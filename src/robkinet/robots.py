@@ -1,0 +1,51 @@
+"""Named robots with the values of DESIGN §2."""
+
+from __future__ import annotations
+
+import math
+
+from .errors import UnknownNameError
+from .kinematics import Chain, DHChain, MobileBaseArm, PlanarChain, mount_offset
+
+__all__ = ["robot", "ROBOT_NAMES", "UR10E_DH", "AMMR_MOUNT_HEIGHT", "AMMR_BASE_LIMITS"]
+
+PI = math.pi
+
+#: UR10e standard DH (metres, radians).
+UR10E_DH = {
+    "a": [0.0, -0.6127, -0.57155, 0.0, 0.0, 0.0],
+    "d": [0.1807, 0.0, 0.0, 0.17415, 0.11985, 0.11655],
+    "alpha": [PI / 2, 0.0, 0.0, PI / 2, -PI / 2, 0.0],
+    "lower": [-2 * PI, -2 * PI, -PI, -2 * PI, -2 * PI, -2 * PI],
+    "upper": [2 * PI, 2 * PI, PI, 2 * PI, 2 * PI, 2 * PI],
+}
+
+#: Height of the UR10e base above the floor on the AMMR (m).
+AMMR_MOUNT_HEIGHT = 0.5
+#: Base (ψ, x, y) limits of the AMMR: yaw a full turn, position inside the 2.5 m workcell box.
+AMMR_BASE_LIMITS = ([-PI, -2.5, -2.5], [PI, 2.5, 2.5])
+
+
+def _planar2() -> Chain:
+    return PlanarChain([0.30, 0.25], [-PI, -5 * PI / 6], [PI, 5 * PI / 6], name="planar2")
+
+
+def _ur10e() -> DHChain:
+    return DHChain(name="ur10e", **UR10E_DH)
+
+
+def _ammr9() -> Chain:
+    return MobileBaseArm(_ur10e(), mount_offset(AMMR_MOUNT_HEIGHT), *AMMR_BASE_LIMITS,
+                         name="ammr9")
+
+
+_ROBOTS = {"planar2": _planar2, "ur10e": _ur10e, "ammr9": _ammr9}
+ROBOT_NAMES = tuple(_ROBOTS)
+
+
+def robot(name: str) -> Chain:
+    """A named robot: ``"planar2"``, ``"ur10e"`` or ``"ammr9"``. Each call builds a new object."""
+    try:
+        return _ROBOTS[name]()
+    except KeyError:
+        raise UnknownNameError("robot", name, ROBOT_NAMES) from None

@@ -1,0 +1,92 @@
+"""Scenario ``planar2``: the 2-link planar arm reaching a point in its plane (DESIGN §2)."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from ..errors import InvalidInputError
+from ..kinematics import make_transform, pose_error, rot_z
+from ..robots import robot
+from .base import Scenario
+
+__all__ = ["Planar2"]
+
+
+class Planar2(Scenario):
+    """Outputs (θ1, θ2); success = position within 1 mm and joints within limits.
+
+    Targets are FK of θ drawn uniformly inside the limits, so every target is reachable
+    and most have two solutions (elbow left/right). The target's orientation is
+    reported in :class:`CheckResult` but not required: two joints cannot fix both.
+    """
+
+    name = "planar2"
+
+    #: network input encodings of a target: ``polar`` (default) or ``xy``
+    FEATURES = ("polar", "xy")
+
+    def __init__(self, features: str = "polar", training_margin: float = 0.0):
+        if features not in self.FEATURES:
+            raise InvalidInputError(
+                f"unknown planar2 features {features!r}; valid: {', '.join(self.FEATURES)}")
+        self.feature_kind = features
+        #: radians by which training draws of θ2 extend past its limits (see below)
+        self.training_margin = float(training_margin)
+        arm = robot("planar2")
+        lo, hi = arm.joint_limits
+        # θ1 spans exactly one turn, so it is periodic (no seam); θ2 is an interval.
+        # home: elbow bent 90°, away from the stretched-out singularity at θ2 = 0
+        super().__init__(arm, ("theta1", "theta2"), lo, hi, periodic=(True, False),
+                         home=(0.0, math.pi / 2))
+        self.reach = arm.reach
+
+    def _sample_targets(self, n, generator, margin: float = 0.0):
+        u = torch.rand(n, 2, generator=generator, dtype=torch.float64)
+        pad = torch.tensor([0.0, margin], dtype=torch.float64)
+        q = self.lower - pad + (self.upper - self.lower + 2 * pad) * u
+        return self.robot._forward(q)
+
+    def sample_training_targets(self, n, seed=0, dtype=None, device=None):
+        """Like :meth:`sample_targets` with θ2 drawn ``training_margin`` past its limits.
+
+        The inner edge of the workspace (elbow at its ±150° limit) is otherwise the edge of
+        the training data, and the network's answers there fall short of the limit; targets
+        just inside that edge teach it to sit exactly on the limit (measured: see the
+        benchmark notes in README).
+        """
+        g = torch.Generator().manual_seed(int(seed))
+        T = self._sample_targets(int(n), g, margin=self.training_margin)
+        return T.to(dtype=dtype or torch.get_default_dtype(), device=device)
+
+    def _features(self, targets):
+        """``xy``: the position over the reach. ``polar``: that, plus the bearing (cos, sin),
+        the distance over the reach and ``sqrt(1 − r/reach)`` — the outer workspace boundary is
+        a singularity where the joint angles vary as that square root, so giving it to the
+        network turns the hardest part of the map into a near-linear one."""
+        p = targets[..., :2, 3] / self.reach
+        if self.feature_kind == "xy":
+            return p
+        r = torch.linalg.vector_norm(p, dim=-1, keepdim=True)
+        bearing = p / r.clamp_min(1e-9)
+        edge = torch.sqrt(torch.relu(1.0 - r) + 1e-12)
+        return torch.cat([p, bearing, r, edge], dim=-1)
+
+    def task_error(self, configs, targets):
+        return pose_error(self.robot._forward(configs), targets)
+
+    def loss(self, configs, targets):
+        pos, _ = self.task_error(configs, targets)
+        return pos + self.limit_violation(configs)
+
+    def target_from_values(self, values):
+        if len(values) not in (2, 3):
+            raise InvalidInputError(
+                f"planar2 target: expected X Y [YAW] (metres, radians), got {len(values)} numbers")
+        x, y = float(values[0]), float(values[1])
+        yaw = float(values[2]) if len(values) == 3 else math.atan2(y, x)
+        if not all(math.isfinite(v) for v in (x, y, yaw)):
+            raise InvalidInputError("planar2 target: values must be finite")
+        R = rot_z(torch.tensor(yaw, dtype=torch.float64))
+        return make_transform(R, torch.tensor([x, y, 0.0], dtype=torch.float64))[None]

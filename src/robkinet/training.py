@@ -1,0 +1,217 @@
+"""The shared training loop: epochs, progress bar, per-epoch metrics, checkpoints, resume.
+
+Every trainable method runs through :func:`fit`. Per epoch it records the training
+loss, DRP and accuracy on a fixed evaluation set, and cumulative gradient steps,
+samples seen and seconds; a run directory receives the resolved config, seed, git
+commit, a checkpoint after every epoch (atomic) and ``metrics.json``.
+"""
+
+from __future__ import annotations
+
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import torch
+from tqdm.auto import tqdm
+
+from . import __version__
+from .checkpoint import atomic_write_json, load_checkpoint, save_checkpoint
+from .config import TrainConfig, load_config
+from .errors import CheckpointError, InvalidInputError, RunDirectoryError
+from .metrics import drp, epochs_to, error_percentiles
+from .scenarios import Scenario
+
+__all__ = ["fit", "evaluate", "train_seed", "CHECKPOINT", "MODEL", "METRICS", "CONFIG",
+           "load_run", "git_commit"]
+
+CHECKPOINT, MODEL, METRICS, CONFIG = "checkpoint.ckpt", "model.ckpt", "metrics.json", "config.json"
+
+
+def train_seed(seed: int, epoch: int | None = None) -> int:
+    """Seed of the training targets: fixed per run seed, or per (seed, epoch) when redrawn."""
+    return 1_000_003 * (seed + 1) + (0 if epoch is None else 7919 * epoch)
+
+
+def evaluate(sampler, targets: torch.Tensor, attempts: int = 1) -> dict:
+    """Exact check of ``sampler`` on ``targets (n, 4, 4)``: accuracy, mean and percentile errors."""
+    configs, ok = sampler.sample(targets, attempts=attempts)
+    res = sampler.scenario.check(configs, targets.to(configs))
+    pe = res.position_error
+    return {
+        "accuracy": float(ok.float().mean()),
+        "mean_error_m": float(pe.double().mean()),
+        "position_error_m": error_percentiles(pe),
+        "rotation_error_rad": error_percentiles(res.rotation_error),
+        "n_targets": int(len(targets)),
+        "attempts": int(attempts),
+    }
+
+
+def git_commit() -> str:
+    """The source tree's git commit (``+dirty`` when it has changes), or ``"unknown"``."""
+    here = Path(__file__).resolve().parent
+    try:
+        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True,
+                             text=True, timeout=5).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                               cwd=here, capture_output=True, text=True, timeout=5).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return (sha + ("+dirty" if dirty else "")) if sha else "unknown"
+
+
+def _run_info(config: TrainConfig) -> dict:
+    return {
+        "config": config.to_dict(),
+        "seed": config.seed,
+        "git_commit": git_commit(),
+        "command": " ".join(["robkinet", *sys.argv[1:]]) if sys.argv else "",
+        "robkinet_version": __version__,
+        "torch_version": torch.__version__,
+        "python": platform.python_version(),
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }
+
+
+def _prepare_dir(out_dir: Path | None, config: TrainConfig, resume: bool, overwrite: bool
+                 ) -> dict | None:
+    """Check the run directory; return the checkpoint to resume from (or None)."""
+    if out_dir is None:
+        if resume:
+            raise InvalidInputError("resume needs a run directory")
+        return None
+    ckpt = out_dir / CHECKPOINT
+    if resume:
+        if not ckpt.exists():
+            raise RunDirectoryError(f"nothing to resume: {ckpt} does not exist")
+        state = load_checkpoint(ckpt)
+        saved = load_config(out_dir / CONFIG)
+        if saved != config:
+            diff = [k for k, v in config.to_dict().items() if saved.to_dict()[k] != v]
+            raise RunDirectoryError(f"{out_dir} was trained with a different config "
+                                    f"(differs in: {', '.join(diff)}); resume with its own config")
+        return state
+    if (ckpt.exists() or (out_dir / MODEL).exists()) and not overwrite:
+        raise RunDirectoryError(f"{out_dir} already holds a run; pass --resume to continue it "
+                                "or choose another --out (nothing was overwritten)")
+    return None
+
+
+def fit(sampler, scenario: Scenario, config: TrainConfig, *, out_dir: str | Path | None = None,
+        resume: bool = False, overwrite: bool = False, progress: bool = True,
+        on_step=None) -> list[dict]:
+    """Train ``sampler`` on ``scenario``; returns the history (one dict per epoch, 0 = untrained).
+
+    Args:
+        out_dir: run directory for config, checkpoints and metrics (``None``: keep in memory).
+        resume: continue the run in ``out_dir`` from its last complete epoch.
+        overwrite: allow replacing a finished or partial run in ``out_dir``.
+        progress: show a progress bar on stderr.
+        on_step: ``on_step(module)`` after each backward pass (gradient statistics).
+    """
+    out = Path(out_dir) if out_dir is not None else None
+    state = _prepare_dir(out, config, resume, overwrite)
+    if config.threads:
+        torch.set_num_threads(config.threads)
+    if config.device.startswith("cuda") and not torch.cuda.is_available():
+        raise InvalidInputError(f"device {config.device!r} requested but CUDA is not available")
+    sampler.setup(scenario, config)
+    eval_targets = scenario.sample_targets(config.n_eval, seed=config.eval_seed)
+    shuffle = torch.Generator().manual_seed(config.seed)
+    fixed_train = None if config.redraw_targets else scenario.sample_training_targets(
+        config.n_train, seed=train_seed(config.seed))
+
+    if state is not None:
+        sampler.load_state_dict(state["sampler"])
+        shuffle.set_state(state["rng"]["shuffle"])
+        torch.set_rng_state(state["rng"]["torch"])
+        history = list(state["history"])
+    else:
+        ev = evaluate(sampler, eval_targets)
+        history = [_row(0, ev, ev["mean_error_m"], None, 0, 0, 0.0)]
+        if out is not None:
+            out.mkdir(parents=True, exist_ok=True)
+            atomic_write_json(out / CONFIG, _run_info(config))
+    d0 = history[0]["mean_error_m"]
+    start = history[-1]["epoch"] + 1
+
+    bar = tqdm(range(start, config.epochs + 1), desc=f"{sampler.name}/{scenario.name}",
+               initial=start - 1, total=config.epochs, disable=not progress, unit="epoch",
+               dynamic_ncols=True)
+    for epoch in bar:
+        targets = fixed_train if fixed_train is not None else scenario.sample_training_targets(
+            config.n_train, seed=train_seed(config.seed, epoch))
+        t0 = time.perf_counter()
+        stats = sampler.train_epoch(targets, shuffle, on_step=on_step)
+        seconds = time.perf_counter() - t0
+        prev = history[-1]
+        ev = evaluate(sampler, eval_targets)
+        history.append(_row(epoch, ev, d0, stats["loss"], prev["steps"] + stats["steps"],
+                            prev["samples"] + stats["samples"], prev["train_seconds"] + seconds))
+        bar.set_postfix(loss=f"{stats['loss']:.2e}", drp=f"{history[-1]['drp']:.4f}",
+                        acc=f"{ev['accuracy']:.4f}")
+        if out is not None:
+            save_checkpoint(out / CHECKPOINT, {
+                "format": "robkinet-train", "epoch": epoch, "config": config.to_dict(),
+                "sampler": sampler.state_dict(), "history": history,
+                "rng": {"shuffle": shuffle.get_state(), "torch": torch.get_rng_state()},
+            })
+    bar.close()
+    if out is not None:
+        save_checkpoint(out / MODEL, {"format": "robkinet-model", "config": config.to_dict(),
+                                      "method": sampler.name, "model": sampler.model_state()})
+        atomic_write_json(out / METRICS, {"history": history, "summary": summarize(history)})
+    return history
+
+
+def _row(epoch, ev, d0, loss, steps, samples, train_seconds) -> dict:
+    return {
+        "epoch": epoch, "loss": loss, "drp": drp(ev["mean_error_m"], d0),
+        "accuracy": ev["accuracy"], "mean_error_m": ev["mean_error_m"],
+        "p99_error_m": ev["position_error_m"]["p99"], "steps": steps, "samples": samples,
+        "train_seconds": train_seconds,
+    }
+
+
+def summarize(history: list[dict]) -> dict:
+    """Epochs (and steps, samples, seconds) to 98 % DRP, and the final epoch's figures."""
+    e98 = epochs_to([h["drp"] for h in history], 0.98, [h["epoch"] for h in history])
+    at = next((h for h in history if h["epoch"] == e98), None)
+    last = history[-1]
+    return {
+        "epochs_to_98_drp": e98,
+        "steps_to_98_drp": at["steps"] if at else None,
+        "samples_to_98_drp": at["samples"] if at else None,
+        "seconds_to_98_drp": at["train_seconds"] if at else None,
+        "final_epoch": last["epoch"], "final_drp": last["drp"],
+        "final_accuracy": last["accuracy"], "final_mean_error_m": last["mean_error_m"],
+        "train_seconds": last["train_seconds"], "steps": last["steps"],
+        "samples": last["samples"],
+    }
+
+
+def load_run(run_dir: str | Path, device: str = "cpu"):
+    """The trained sampler stored in ``run_dir`` (its ``model.ckpt``, else its last checkpoint)."""
+    from .methods import make_sampler
+    from .scenarios import scenario as make_scenario
+
+    run = Path(run_dir)
+    if not run.is_dir():
+        raise RunDirectoryError(f"run directory not found: {run}")
+    path = run / MODEL if (run / MODEL).exists() else run / CHECKPOINT
+    state = load_checkpoint(path)
+    try:
+        config = TrainConfig.from_dict(state["config"]).replace(device=device)
+        weights = state["model"] if "model" in state else state["sampler"]
+    except (KeyError, TypeError) as exc:
+        raise CheckpointError(f"{path} lacks the expected entries ({exc})") from None
+    sampler = make_sampler(config.method).setup(make_scenario(config.scenario), config)
+    try:
+        sampler.load_state_dict(weights)
+    except (RuntimeError, KeyError) as exc:
+        raise CheckpointError(f"{path} does not fit a {config.method} network for "
+                              f"{config.scenario} ({str(exc).splitlines()[0]})") from None
+    return sampler

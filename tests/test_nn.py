@@ -1,0 +1,57 @@
+import math
+
+import pytest
+import torch
+
+from robkinet.nn import BOUNDS, BoundedHead, ConfigNet
+
+LO = torch.tensor([-math.pi, -2.0])
+HI = torch.tensor([math.pi, 1.0])
+
+
+@pytest.mark.parametrize("bound", BOUNDS)
+def test_head_stays_inside_limits_for_any_raw(bound):
+    head = BoundedHead(LO, HI, (True, False), bound)
+    raw = torch.randn(1000, 3, generator=torch.Generator().manual_seed(0)) * 1e3
+    q = head(raw)
+    assert q.shape == (1000, 2)
+    assert bool((q >= LO).all()) and bool((q <= HI).all())
+
+
+def test_periodic_output_has_no_seam():
+    head = BoundedHead(LO, HI, (True, False))
+    a = torch.linspace(-4 * math.pi, 4 * math.pi, 2001)
+    raw = torch.stack([torch.cos(a), torch.sin(a), torch.zeros_like(a)], -1)
+    th = head(raw)[:, 0]
+    # the angle wraps, but its cosine/sine move continuously with the raw direction
+    step = (torch.stack([torch.cos(th), torch.sin(th)], -1).diff(dim=0)).norm(dim=-1)
+    assert float(step.max()) < 2 * (a[1] - a[0]) and torch.allclose(torch.cos(th), torch.cos(a), atol=1e-5)
+
+
+@pytest.mark.parametrize("bound", BOUNDS)
+def test_raw_of_inverts_the_head(bound):
+    head = BoundedHead(LO, HI, (True, False), bound)
+    q = torch.tensor([2.5, -0.7])
+    assert torch.allclose(head(head.raw_of(q)), q, atol=1e-5)
+
+
+def test_sin_bound_reaches_the_limits_exactly():
+    head = BoundedHead(LO, HI, (True, False), "sin")
+    q = head(torch.tensor([[1.0, 0.0, math.pi / 2], [1.0, 0.0, -math.pi / 2]]))
+    assert float(q[0, 1]) == pytest.approx(1.0, abs=1e-6)
+    assert float(q[1, 1]) == pytest.approx(-2.0, abs=1e-6)
+
+
+def test_clamp_bound_passes_gradient_at_the_limit():
+    head = BoundedHead(LO, HI, (True, False), "clamp")
+    raw = torch.tensor([[1.0, 0.0, 5.0]], requires_grad=True)
+    head(raw)[0, 1].backward()
+    assert float(raw.grad[0, 2]) == pytest.approx(1.5)  # half range, straight through
+
+
+def test_start_at_home_answers_home_everywhere_for_bounded_outputs():
+    net = ConfigNet(3, LO, HI, (True, False), (32, 32), home=torch.tensor([0.0, 0.5]),
+                    home_scale=0.0)
+    q = net(torch.randn(64, 3))
+    assert torch.allclose(q[:, 1], torch.full((64,), 0.5), atol=1e-5)
+    assert float(q[:, 0].detach().std()) > 0  # the periodic output keeps its random start

@@ -1,0 +1,105 @@
+import json
+
+import pytest
+import torch
+
+import robkinet as rk
+from robkinet.training import CHECKPOINT, CONFIG, METRICS, MODEL
+
+TINY = rk.TrainConfig(epochs=3, n_train=2048, n_eval=256, batch_size=128, hidden=(32, 32))
+
+
+def test_loss_falls_and_drp_rises(tmp_path):
+    s = rk.make_sampler("robkinet")
+    h = s.fit(rk.scenario("planar2"), TINY, out_dir=tmp_path, progress=False)
+    assert [r["epoch"] for r in h] == [0, 1, 2, 3]
+    assert h[3]["loss"] < 0.5 * h[1]["loss"]
+    assert h[0]["drp"] == 0.0 and h[3]["drp"] > 0.6
+    assert h[3]["steps"] == 3 * 16 and h[3]["samples"] == 3 * 2048 and h[3]["train_seconds"] > 0
+    for name in (CHECKPOINT, MODEL, METRICS, CONFIG):
+        assert (tmp_path / name).exists()
+    info = json.loads((tmp_path / CONFIG).read_text())
+    assert info["seed"] == 0 and info["config"]["epochs"] == 3 and "git_commit" in info
+    metrics = json.loads((tmp_path / METRICS).read_text())
+    assert metrics["summary"]["final_epoch"] == 3 and len(metrics["history"]) == 4
+
+
+def _strip(h):
+    return [{k: v for k, v in r.items() if k != "train_seconds"} for r in h]
+
+
+def test_same_seed_gives_identical_weights_and_metrics():
+    scn = rk.scenario("planar2")
+    a, b = rk.make_sampler("robkinet"), rk.make_sampler("robkinet")
+    ha, hb = a.fit(scn, TINY, progress=False), b.fit(scn, TINY, progress=False)
+    assert _strip(ha) == _strip(hb)
+    for x, y in zip(a.net.state_dict().values(), b.net.state_dict().values(), strict=True):
+        assert torch.equal(x, y)
+    c = rk.make_sampler("robkinet")
+    hc = c.fit(scn, TINY.replace(seed=1), progress=False)
+    assert hc[-1]["loss"] != ha[-1]["loss"]
+
+
+class _Interrupt(Exception):
+    pass
+
+
+def test_interrupted_run_resumes_to_the_same_result(tmp_path):
+    scn = rk.scenario("planar2")
+    ref = rk.make_sampler("robkinet")
+    h_ref = ref.fit(scn, TINY, out_dir=tmp_path / "ref", progress=False)
+
+    steps = {"n": 0}
+
+    def die_in_epoch_3(_module):
+        steps["n"] += 1
+        if steps["n"] == 2 * 16 + 5:  # mid-way through epoch 3
+            raise _Interrupt
+
+    with pytest.raises(_Interrupt):
+        rk.make_sampler("robkinet").fit(scn, TINY, out_dir=tmp_path / "cut", progress=False,
+                                        on_step=die_in_epoch_3)
+    assert not (tmp_path / "cut" / MODEL).exists()  # the run did not finish
+    res = rk.make_sampler("robkinet")
+    h_res = res.fit(scn, TINY, out_dir=tmp_path / "cut", resume=True, progress=False)
+    assert _strip(h_res) == _strip(h_ref)
+    for a, b in zip(ref.net.state_dict().values(), res.net.state_dict().values(), strict=True):
+        assert torch.equal(a, b)
+
+
+def test_existing_run_is_not_overwritten(tmp_path):
+    scn = rk.scenario("planar2")
+    rk.make_sampler("robkinet").fit(scn, TINY.replace(epochs=1), out_dir=tmp_path, progress=False)
+    before = (tmp_path / MODEL).read_bytes()
+    with pytest.raises(rk.RunDirectoryError, match="already holds a run"):
+        rk.make_sampler("robkinet").fit(scn, TINY, out_dir=tmp_path, progress=False)
+    assert (tmp_path / MODEL).read_bytes() == before
+
+
+def test_resume_with_other_config_is_refused(tmp_path):
+    scn = rk.scenario("planar2")
+    rk.make_sampler("robkinet").fit(scn, TINY.replace(epochs=1), out_dir=tmp_path, progress=False)
+    with pytest.raises(rk.RunDirectoryError, match="differs in: lr"):
+        rk.make_sampler("robkinet").fit(scn, TINY.replace(epochs=1, lr=0.1), out_dir=tmp_path,
+                                        resume=True, progress=False)
+
+
+def test_load_run_and_corrupt_model(tmp_path):
+    scn = rk.scenario("planar2")
+    s = rk.make_sampler("robkinet")
+    s.fit(scn, TINY.replace(epochs=1), out_dir=tmp_path, progress=False)
+    loaded = rk.load_run(tmp_path)
+    T = scn.sample_targets(32, seed=1)
+    assert torch.equal(loaded.sample(T)[0], s.sample(T)[0])
+    (tmp_path / MODEL).write_bytes((tmp_path / MODEL).read_bytes()[:-100])
+    with pytest.raises(rk.CheckpointError, match="corrupt"):
+        rk.load_run(tmp_path)
+
+
+def test_config_validation():
+    with pytest.raises(rk.InvalidInputError, match="epochs"):
+        rk.TrainConfig(epochs=0)
+    with pytest.raises(rk.InvalidInputError, match="loss: unknown value"):
+        rk.TrainConfig(loss="l7")
+    with pytest.raises(rk.InvalidInputError, match="unknown config fields: nope"):
+        rk.TrainConfig().replace(nope=1)
