@@ -97,7 +97,7 @@ class ConfigNet(nn.Module):
     """features ``(n, feature_dim)`` → configurations ``(n, out_dim)`` inside the limits."""
 
     def __init__(self, feature_dim: int, lower, upper, periodic, hidden: tuple[int, ...],
-                 activation: str = "silu", bound: str = "sin", home=None,
+                 activation: str = "silu", bound: str = "clamp", home=None,
                  home_scale: float = 0.1):
         super().__init__()
         self.head = BoundedHead(lower, upper, periodic, bound)
