@@ -119,3 +119,10 @@ def test_bad_input_is_named():
         arm.forward(torch.tensor([0.0, float("nan"), 0, 0, 0, 0]))
     with pytest.raises(rk.UnknownNameError, match="valid: ammr9, planar2, ur10e"):
         rk.robot("ur5")
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_forward_on_cuda_matches_cpu(any_robot):
+    q = random_q(any_robot, (7,))
+    T = any_robot.forward(q.cuda())
+    assert T.device.type == "cuda" and torch.allclose(T.cpu(), any_robot.forward(q), atol=1e-12)

@@ -102,7 +102,7 @@ def _prepare_dir(out_dir: Path | None, config: TrainConfig, resume: bool, overwr
 
 def fit(sampler, scenario: Scenario, config: TrainConfig, *, out_dir: str | Path | None = None,
         resume: bool = False, overwrite: bool = False, progress: bool = True,
-        on_step=None) -> list[dict]:
+        on_step=None, stop_after: int | None = None) -> list[dict]:
     """Train ``sampler`` on ``scenario``; returns the history (one dict per epoch, 0 = untrained).
 
     Args:
@@ -111,13 +111,13 @@ def fit(sampler, scenario: Scenario, config: TrainConfig, *, out_dir: str | Path
         overwrite: allow replacing a finished or partial run in ``out_dir``.
         progress: show a progress bar on stderr.
         on_step: ``on_step(module)`` after each backward pass (gradient statistics).
+        stop_after: end after this epoch although ``config.epochs`` is larger (the schedule
+            stays the full run's; ``resume`` later continues it). No ``model.ckpt`` then.
     """
     out = Path(out_dir) if out_dir is not None else None
     state = _prepare_dir(out, config, resume, overwrite)
     if config.threads:
         torch.set_num_threads(config.threads)
-    if config.device.startswith("cuda") and not torch.cuda.is_available():
-        raise InvalidInputError(f"device {config.device!r} requested but CUDA is not available")
     sampler.setup(scenario, config)
     eval_targets = scenario.sample_targets(config.n_eval, seed=config.eval_seed)
     shuffle = torch.Generator().manual_seed(config.seed)
@@ -138,7 +138,8 @@ def fit(sampler, scenario: Scenario, config: TrainConfig, *, out_dir: str | Path
     d0 = history[0]["mean_error_m"]
     start = history[-1]["epoch"] + 1
 
-    bar = tqdm(range(start, config.epochs + 1), desc=f"{sampler.name}/{scenario.name}",
+    last_epoch = config.epochs if stop_after is None else min(config.epochs, stop_after)
+    bar = tqdm(range(start, last_epoch + 1), desc=f"{sampler.name}/{scenario.name}",
                initial=start - 1, total=config.epochs, disable=not progress, unit="epoch",
                dynamic_ncols=True)
     for epoch in bar:
@@ -161,8 +162,9 @@ def fit(sampler, scenario: Scenario, config: TrainConfig, *, out_dir: str | Path
             })
     bar.close()
     if out is not None:
-        save_checkpoint(out / MODEL, {"format": "robkinet-model", "config": config.to_dict(),
-                                      "method": sampler.name, "model": sampler.model_state()})
+        if last_epoch == config.epochs:
+            save_checkpoint(out / MODEL, {"format": "robkinet-model", "config": config.to_dict(),
+                                          "method": sampler.name, "model": sampler.model_state()})
         atomic_write_json(out / METRICS, {"history": history, "summary": summarize(history)})
     return history
 

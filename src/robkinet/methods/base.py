@@ -36,8 +36,13 @@ class Sampler:
     # -- lifecycle ---------------------------------------------------------------
     def setup(self, scenario: Scenario, config: TrainConfig) -> Sampler:
         """Build the method for ``scenario`` with ``config`` (seeded by ``config.seed``)."""
+        try:
+            self.device = torch.device(config.device)
+        except RuntimeError:
+            raise InvalidInputError(f"device: {config.device!r} is not a torch device") from None
+        if self.device.type == "cuda" and not torch.cuda.is_available():
+            raise InvalidInputError(f"device {config.device!r} requested but CUDA is not available")
         self.scenario, self.config = scenario, config
-        self.device = torch.device(config.device)
         torch.manual_seed(config.seed)
         self._build()
         return self
