@@ -108,8 +108,28 @@ def cmd_sample(args) -> int:
 
 
 def cmd_reproduce(args) -> int:
-    raise RobkinetError(f"reproduce {args.what}: the baseline methods (RS, ANN, DDPG) it compares "
-                        "against are not implemented yet")
+    from .experiments import comparison, report
+    from .experiments.budgets import budget
+
+    b = budget(args.budget)
+    out = Path(args.out)
+    from .scenarios import scenario
+
+    scenario(args.scenario)  # unknown names fail here, before any work
+    if args.what == "table1":
+        rows = comparison.table1(args.scenario, args.seeds, b, out, progress=not args.no_progress)
+    elif args.what == "table2":
+        rows = comparison.table2(args.scenario, b, out, progress=not args.no_progress)
+    else:
+        from .experiments.figures import make_figures
+
+        for path in make_figures(args.scenario, b, out, progress=not args.no_progress):
+            print(f"wrote {path}")
+        return 0
+    path = report.write_table(out, args.what, rows)
+    print((out / f"{args.what}.md").read_text(), end="")
+    print(f"wrote {path} and {path.with_suffix('.md')}")
+    return 0
 
 
 def cmd_demo(args) -> int:
@@ -161,8 +181,15 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(fn=cmd_sample)
 
     r = sub.add_parser("reproduce", help="the paper's tables and figures",
-                       description="Reproduce the paper's tables and figures.")
+                       description="Reproduce the paper's Table 1 (epochs to 98 %% DRP), Table 2 "
+                       "(sampling accuracy) or figures. Every method is tuned on the same "
+                       "learning-rate x batch-size grid first; runs are resumable and reused.")
     r.add_argument("what", choices=["table1", "table2", "figures"])
+    r.add_argument("--scenario", default="planar2", help="scenario [planar2]")
+    r.add_argument("--seeds", type=int, default=3, help="seeds for table1 [3]")
+    r.add_argument("--budget", default="full", help="smoke | full [full]")
+    r.add_argument("--out", default="results", help="output directory [results]")
+    r.add_argument("--no-progress", action="store_true", help="no progress bars")
     r.set_defaults(fn=cmd_reproduce)
 
     d = sub.add_parser("demo", help="train RobKiNet on planar2 and write a report (~2 min)",

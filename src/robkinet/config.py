@@ -39,6 +39,9 @@ class TrainConfig:
     redraw_targets: bool = _f(False, "draw new training targets every epoch instead of a fixed set")
     n_eval: int = _f(2_000, "fixed evaluation targets used for per-epoch DRP and accuracy")
     eval_seed: int = _f(10_001, "seed of the evaluation targets (the same for every method)")
+    ddpg_tau: float = _f(0.005, "DDPG: soft-update rate of the target networks")
+    ddpg_noise: float = _f(0.1, "DDPG: std of the Gaussian exploration noise on actions in [-1, 1]")
+    grad_pca: int = _f(3, "principal components of the per-step gradients recorded per epoch (0 = off)")
     device: str = _f("cpu", "torch device: cpu | cuda | cuda:N")
     threads: int = _f(0, "torch CPU threads (0 = torch's default)")
 

@@ -76,6 +76,17 @@ class BoundedHead(nn.Module):
         clamped = torch.clamp(q, self.lower, self.upper)
         return q + (clamped - q).detach() if self.bound == "clamp" else clamped
 
+    def embed(self, q: torch.Tensor) -> torch.Tensor:
+        """Configurations ``(..., out_dim)`` → ``(..., raw_dim)`` without seams: a periodic
+        coordinate becomes (cos, sin), a bounded one its offset from mid-range over half-range."""
+        parts = []
+        for i, p in enumerate(self.periodic):
+            if p:
+                parts += [torch.cos(q[..., i]), torch.sin(q[..., i])]
+            else:
+                parts.append((q[..., i] - self.mid[i]) / self.half_range[i])
+        return torch.stack(parts, dim=-1)
+
     def raw_of(self, q: torch.Tensor) -> torch.Tensor:
         """A raw vector ``(raw_dim,)`` that the head maps to configuration ``q (out_dim,)``."""
         q = torch.as_tensor(q, dtype=self.mid.dtype)

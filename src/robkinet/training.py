@@ -21,7 +21,7 @@ from . import __version__
 from .checkpoint import atomic_write_json, load_checkpoint, save_checkpoint
 from .config import TrainConfig, load_config
 from .errors import CheckpointError, InvalidInputError, RunDirectoryError
-from .metrics import drp, epochs_to, error_percentiles
+from .metrics import GradientRecorder, drp, epochs_to, error_percentiles
 from .scenarios import Scenario
 
 __all__ = ["fit", "evaluate", "train_seed", "CHECKPOINT", "MODEL", "METRICS", "CONFIG",
@@ -102,7 +102,7 @@ def _prepare_dir(out_dir: Path | None, config: TrainConfig, resume: bool, overwr
 
 def fit(sampler, scenario: Scenario, config: TrainConfig, *, out_dir: str | Path | None = None,
         resume: bool = False, overwrite: bool = False, progress: bool = True,
-        on_step=None, stop_after: int | None = None) -> list[dict]:
+        on_step=None, on_epoch=None, stop_after: int | None = None) -> list[dict]:
     """Train ``sampler`` on ``scenario``; returns the history (one dict per epoch, 0 = untrained).
 
     Args:
@@ -111,6 +111,7 @@ def fit(sampler, scenario: Scenario, config: TrainConfig, *, out_dir: str | Path
         overwrite: allow replacing a finished or partial run in ``out_dir``.
         progress: show a progress bar on stderr.
         on_step: ``on_step(module)`` after each backward pass (gradient statistics).
+        on_epoch: ``on_epoch(epoch, sampler)`` after each epoch's evaluation (figures).
         stop_after: end after this epoch although ``config.epochs`` is larger (the schedule
             stays the full run's; ``resume`` later continues it). No ``model.ckpt`` then.
     """
@@ -121,8 +122,7 @@ def fit(sampler, scenario: Scenario, config: TrainConfig, *, out_dir: str | Path
     sampler.setup(scenario, config)
     eval_targets = scenario.sample_targets(config.n_eval, seed=config.eval_seed)
     shuffle = torch.Generator().manual_seed(config.seed)
-    fixed_train = None if config.redraw_targets else scenario.sample_training_targets(
-        config.n_train, seed=train_seed(config.seed))
+    fixed_train = None if config.redraw_targets else sampler.training_data(train_seed(config.seed))
 
     if state is not None:
         sampler.load_state_dict(state["sampler"])
@@ -138,20 +138,28 @@ def fit(sampler, scenario: Scenario, config: TrainConfig, *, out_dir: str | Path
     d0 = history[0]["mean_error_m"]
     start = history[-1]["epoch"] + 1
 
+    recorder = GradientRecorder(config.grad_pca) if config.grad_pca and sampler.trainable else None
+    hook = _chain_hooks(recorder, on_step)
     last_epoch = config.epochs if stop_after is None else min(config.epochs, stop_after)
     bar = tqdm(range(start, last_epoch + 1), desc=f"{sampler.name}/{scenario.name}",
                initial=start - 1, total=config.epochs, disable=not progress, unit="epoch",
                dynamic_ncols=True)
     for epoch in bar:
-        targets = fixed_train if fixed_train is not None else scenario.sample_training_targets(
-            config.n_train, seed=train_seed(config.seed, epoch))
+        data = fixed_train if fixed_train is not None else sampler.training_data(
+            train_seed(config.seed, epoch))
         t0 = time.perf_counter()
-        stats = sampler.train_epoch(targets, shuffle, on_step=on_step)
+        stats = sampler.train_epoch(data, shuffle, on_step=hook)
         seconds = time.perf_counter() - t0
         prev = history[-1]
         ev = evaluate(sampler, eval_targets)
         history.append(_row(epoch, ev, d0, stats["loss"], prev["steps"] + stats["steps"],
                             prev["samples"] + stats["samples"], prev["train_seconds"] + seconds))
+        for key in stats.keys() - {"loss", "steps", "samples"}:  # method-specific counters
+            history[-1][key] = prev.get(key, 0) + stats[key]
+        if recorder is not None:
+            history[-1]["grad_pca"] = recorder.epoch_ratios()
+        if on_epoch is not None:
+            on_epoch(epoch, sampler)
         bar.set_postfix(loss=f"{stats['loss']:.2e}", drp=f"{history[-1]['drp']:.4f}",
                         acc=f"{ev['accuracy']:.4f}")
         if out is not None:
@@ -167,6 +175,18 @@ def fit(sampler, scenario: Scenario, config: TrainConfig, *, out_dir: str | Path
                                           "method": sampler.name, "model": sampler.model_state()})
         atomic_write_json(out / METRICS, {"history": history, "summary": summarize(history)})
     return history
+
+
+def _chain_hooks(*hooks):
+    live = [h for h in hooks if h is not None]
+    if not live:
+        return None
+
+    def hook(module):
+        for h in live:
+            h(module)
+
+    return hook
 
 
 def _row(epoch, ev, d0, loss, steps, samples, train_seconds) -> dict:

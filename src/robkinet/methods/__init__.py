@@ -4,11 +4,17 @@ from __future__ import annotations
 
 from ..errors import UnknownNameError
 from .base import Sampler
+from .ddpg import DDPGSampler
+from .network import NetworkSampler
+from .random_sampling import RandomSampling
 from .robkinet import RobKiNet
+from .supervised import SupervisedANN
 
-__all__ = ["Sampler", "RobKiNet", "make_sampler", "METHOD_NAMES"]
+__all__ = ["Sampler", "DDPGSampler", "NetworkSampler", "RandomSampling", "SupervisedANN", "RobKiNet",
+           "make_sampler", "METHOD_NAMES"]
 
-_METHODS: dict[str, type[Sampler]] = {"robkinet": RobKiNet}
+_METHODS: dict[str, type[Sampler]] = {"rs": RandomSampling, "ann": SupervisedANN,
+                                      "ddpg": DDPGSampler, "robkinet": RobKiNet}
 METHOD_NAMES = tuple(_METHODS)
 
 

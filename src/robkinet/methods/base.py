@@ -61,9 +61,15 @@ class Sampler:
         """Create networks and optimisers from ``self.scenario`` and ``self.config``."""
 
     # -- training ----------------------------------------------------------------
-    def train_epoch(self, targets: torch.Tensor, generator: torch.Generator, on_step=None
-                    ) -> dict:
-        """One epoch over ``targets (n, 4, 4)``; returns ``{"loss", "steps", "samples"}``.
+    def training_data(self, seed: int) -> dict[str, torch.Tensor]:
+        """The training set drawn with ``seed``: ``{"targets": (n_train, 4, 4), ...}``
+        (label-free by default; the supervised baseline adds its labels)."""
+        return {"targets": self.scenario.sample_targets(self.config.n_train, seed=seed)}
+
+    def train_epoch(self, data: dict[str, torch.Tensor], generator: torch.Generator,
+                    on_step=None) -> dict:
+        """One epoch over ``data`` (from :meth:`training_data`); returns
+        ``{"loss", "steps", "samples"}``.
 
         ``on_step(module)`` is called after each backward pass (for gradient statistics).
         """

@@ -108,21 +108,20 @@ class Scenario:
 
         The draw is done in float64 on the CPU (same numbers on every machine), then cast.
         """
+        return self.sample_labelled(n, seed, dtype, device)[0]
+
+    def sample_labelled(self, n: int, seed: int = 0, dtype: torch.dtype | None = None,
+                        device: torch.device | str | None = None
+                        ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The same draw as :meth:`sample_targets` with the configuration that generated each
+        target: ``(targets (n, 4, 4), configs (n, out_dim))`` — the supervised baseline's labels.
+        """
         if int(n) < 0:
             raise InvalidInputError(f"n: expected a count >= 0, got {n}")
         g = torch.Generator().manual_seed(int(seed))
-        T = self._sample_targets(int(n), g)
-        return T.to(dtype=dtype or torch.get_default_dtype(), device=device)
-
-    def sample_training_targets(self, n: int, seed: int = 0, dtype: torch.dtype | None = None,
-                                device: torch.device | str | None = None) -> torch.Tensor:
-        """Targets ``(n, 4, 4)`` for label-free training; by default :meth:`sample_targets`.
-
-        A scenario may widen the distribution slightly past the edge of the feasible set, so
-        that the edge is not also the edge of the training data (where fitted networks are
-        least accurate); such targets have no exact solution and teach "reach the limit".
-        """
-        return self.sample_targets(n, seed=seed, dtype=dtype, device=device)
+        T, q = self._sample_labelled(int(n), g)
+        dtype = dtype or torch.get_default_dtype()
+        return T.to(dtype=dtype, device=device), q.to(dtype=dtype, device=device)
 
     def sample_configs(self, n: int, generator: torch.Generator, like: torch.Tensor
                        ) -> torch.Tensor:
@@ -187,7 +186,8 @@ class Scenario:
                            self.rotation_tolerance)
 
     # -- subclass hooks --------------------------------------------------------
-    def _sample_targets(self, n: int, generator: torch.Generator) -> torch.Tensor:
+    def _sample_labelled(self, n: int, generator: torch.Generator
+                         ) -> tuple[torch.Tensor, torch.Tensor]:
         raise NotImplementedError
 
     def _features(self, targets: torch.Tensor) -> torch.Tensor:

@@ -27,13 +27,11 @@ class Planar2(Scenario):
     #: network input encodings of a target: ``polar`` (default) or ``xy``
     FEATURES = ("polar", "xy")
 
-    def __init__(self, features: str = "polar", training_margin: float = 0.0):
+    def __init__(self, features: str = "polar"):
         if features not in self.FEATURES:
             raise InvalidInputError(
                 f"unknown planar2 features {features!r}; valid: {', '.join(self.FEATURES)}")
         self.feature_kind = features
-        #: radians by which training draws of θ2 extend past its limits (see below)
-        self.training_margin = float(training_margin)
         arm = robot("planar2")
         lo, hi = arm.joint_limits
         # θ1 spans exactly one turn, so it is periodic (no seam); θ2 is an interval.
@@ -42,23 +40,10 @@ class Planar2(Scenario):
                          home=(0.0, math.pi / 2))
         self.reach = arm.reach
 
-    def _sample_targets(self, n, generator, margin: float = 0.0):
+    def _sample_labelled(self, n, generator):
         u = torch.rand(n, 2, generator=generator, dtype=torch.float64)
-        pad = torch.tensor([0.0, margin], dtype=torch.float64)
-        q = self.lower - pad + (self.upper - self.lower + 2 * pad) * u
-        return self.robot._forward(q)
-
-    def sample_training_targets(self, n, seed=0, dtype=None, device=None):
-        """Like :meth:`sample_targets` with θ2 drawn ``training_margin`` past its limits.
-
-        The inner edge of the workspace (elbow at its ±150° limit) is otherwise the edge of
-        the training data, and the network's answers there fall short of the limit; targets
-        just inside that edge teach it to sit exactly on the limit (measured: see the
-        benchmark notes in README).
-        """
-        g = torch.Generator().manual_seed(int(seed))
-        T = self._sample_targets(int(n), g, margin=self.training_margin)
-        return T.to(dtype=dtype or torch.get_default_dtype(), device=device)
+        q = self.lower + (self.upper - self.lower) * u
+        return self.robot._forward(q), q
 
     def _features(self, targets):
         """``xy``: the position over the reach. ``polar``: that, plus the bearing (cos, sin),

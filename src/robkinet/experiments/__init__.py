@@ -1,0 +1,1 @@
+"""The paper's experiments: method comparison tables, figures, tuning."""

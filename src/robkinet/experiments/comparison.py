@@ -1,0 +1,129 @@
+"""Tables 1 and 2: every method on the same targets, with equal tuning budgets.
+
+Layout under ``out``: ``tuning/<scenario>-<method>.json`` (every trial and the winner),
+``runs/<method>-<scenario>-s<seed>/`` (ordinary run directories: resumable, reused by both
+tables), ``table1.json|md`` and ``table2.json|md``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from ..checkpoint import atomic_write_json
+from ..config import TrainConfig
+from ..methods import make_sampler
+from ..metrics import optimisation_factor
+from ..scenarios import scenario as make_scenario
+from ..training import CHECKPOINT, METRICS, MODEL, evaluate, fit, load_run, summarize
+from .budgets import Budget
+
+__all__ = ["PAPER", "tune", "trained_run", "table1", "table2", "TRAINABLE", "ALL_METHODS"]
+
+TRAINABLE = ("ann", "ddpg", "robkinet")
+ALL_METHODS = ("rs", "ann", "ddpg", "robkinet")
+TEST_SEED = 20_260_001  # the held-out targets of `robkinet evaluate`
+
+#: The paper's figures (DESIGN §4), printed beside ours. None = "unreachable".
+PAPER = {
+    "table1": {
+        "planar2": {"ann": 83.67, "ddpg": 321.67, "robkinet": 4.33},
+        "ammr-dc": {"ann": None, "ddpg": 6005, "robkinet": 123.2},
+        "ammr-wbc": {"ann": None, "ddpg": 29122, "robkinet": 976.33},
+    },
+    "table2": {
+        "planar2": {"rs": 4.65, "ann": 62.20, "ddpg": 90.33, "robkinet": 99.25},
+        "ammr-dc": {"rs": 3.22, "ann": 51.30, "ddpg": 77.62, "robkinet": 96.67},
+        "ammr-wbc": {"rs": "< 0.33", "ann": "< 5", "ddpg": 72.55, "robkinet": 98.40},
+    },
+}
+
+
+def base_config(scn_name: str, method: str, b: Budget) -> TrainConfig:
+    return TrainConfig(scenario=scn_name, method=method, epochs=b.epochs.get(method, 1),
+                       n_train=b.n_train, n_eval=b.n_eval, hidden=b.hidden)
+
+
+def tune(scn_name: str, method: str, b: Budget, out: Path, progress: bool = False) -> TrainConfig:
+    """Grid over learning rate × batch size, ``b.tune_epochs`` epochs per trial, seed 0; the
+    winner has the highest DRP at the trial's end. Cached in ``out/tuning``."""
+    path = out / "tuning" / f"{scn_name}-{method}.json"
+    base = base_config(scn_name, method, b)
+    if path.exists():
+        return base.replace(**json.loads(path.read_text())["best"])
+    trials = []
+    for lr in b.lrs:
+        for bs in b.batch_sizes:
+            cfg = base.replace(lr=lr, batch_size=bs, epochs=b.tune_epochs, grad_pca=0)
+            t0 = time.perf_counter()
+            h = fit(make_sampler(method), make_scenario(scn_name), cfg, progress=progress)
+            trials.append({"lr": lr, "batch_size": bs, "drp": h[-1]["drp"],
+                           "accuracy": h[-1]["accuracy"], "seconds": time.perf_counter() - t0})
+    best = max(trials, key=lambda t: t["drp"])
+    atomic_write_json(path, {"scenario": scn_name, "method": method, "budget": b.name,
+                             "searched": {"lr": list(b.lrs), "batch_size": list(b.batch_sizes),
+                                          "epochs_per_trial": b.tune_epochs},
+                             "trials": trials,
+                             "best": {"lr": best["lr"], "batch_size": best["batch_size"]}})
+    return base.replace(lr=best["lr"], batch_size=best["batch_size"])
+
+
+def trained_run(scn_name: str, method: str, seed: int, b: Budget, out: Path,
+                progress: bool = True):
+    """The tuned method trained with ``seed``: loaded if finished, resumed if interrupted."""
+    cfg = (tune(scn_name, method, b, out) if method in TRAINABLE
+           else base_config(scn_name, method, b)).replace(seed=seed)
+    run = out / "runs" / f"{method}-{scn_name}-s{seed}"
+    if (run / MODEL).exists():
+        history = json.loads((run / METRICS).read_text())["history"]
+        return load_run(run), history
+    sampler = make_sampler(method)
+    history = fit(sampler, make_scenario(scn_name), cfg, out_dir=run,
+                  resume=(run / CHECKPOINT).exists(), progress=progress)
+    return sampler, history
+
+
+def table1(scn_name: str, seeds: int, b: Budget, out: Path, progress: bool = True) -> list[dict]:
+    """Epochs (and steps, samples, seconds) to 98 % DRP per trainable method, mean over seeds."""
+    rows = []
+    for method in TRAINABLE:
+        per = [summarize(trained_run(scn_name, method, s, b, out, progress)[1])
+               for s in range(seeds)]
+        e = [p["epochs_to_98_drp"] for p in per]
+        reached = all(x is not None for x in e)
+
+        def mean(key, per=per, reached=reached):
+            return sum(p[key] for p in per) / len(per) if reached else None
+
+        rows.append({
+            "scenario": scn_name, "method": method, "budget": b.name,
+            "epochs_cap": b.epochs[method],
+            "epochs_to_98_drp": {"mean": mean("epochs_to_98_drp"), "per_seed": e},
+            "steps_to_98_drp": mean("steps_to_98_drp"),
+            "samples_to_98_drp": mean("samples_to_98_drp"),
+            "seconds_to_98_drp": mean("seconds_to_98_drp"),
+            "final_drp": {"mean": sum(p["final_drp"] for p in per) / len(per),
+                          "per_seed": [p["final_drp"] for p in per]},
+            "paper_epochs": PAPER["table1"].get(scn_name, {}).get(method),
+        })
+    ddpg = next(r for r in rows if r["method"] == "ddpg")["epochs_to_98_drp"]["mean"]
+    for r in rows:
+        r["factor_vs_ddpg"] = optimisation_factor(ddpg, r["epochs_to_98_drp"]["mean"])
+    return rows
+
+
+def table2(scn_name: str, b: Budget, out: Path, progress: bool = True) -> list[dict]:
+    """Sampling accuracy on ``b.n_test`` held-out targets at attempt 1 and within 300."""
+    targets = make_scenario(scn_name).sample_targets(b.n_test, seed=TEST_SEED)
+    rows = []
+    for method in ALL_METHODS:
+        sampler, _ = trained_run(scn_name, method, 0, b, out, progress)
+        one = evaluate(sampler, targets, attempts=1)
+        many = evaluate(sampler, targets, attempts=b.attempts)
+        rows.append({"scenario": scn_name, "method": method, "budget": b.name,
+                     "accuracy_at_1": one["accuracy"], "accuracy_at_300": many["accuracy"],
+                     "n_targets": b.n_test, "attempts": b.attempts,
+                     "p99_error_mm_at_1": 1e3 * one["position_error_m"]["p99"],
+                     "paper_accuracy_percent": PAPER["table2"].get(scn_name, {}).get(method)})
+    return rows

@@ -1,0 +1,90 @@
+"""What the learned samplers share: MLP + bounded head, AdamW, LR schedule, the minibatch loop."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from ..nn import ConfigNet
+from .base import Sampler
+
+__all__ = ["NetworkSampler", "lr_schedule"]
+
+
+class NetworkSampler(Sampler):
+    """A :class:`~robkinet.nn.ConfigNet` trained by minibatch gradient descent.
+
+    Subclasses define :meth:`batch_loss` (and :meth:`training_data` when they need labels);
+    the network, optimiser, schedule, epoch loop, checkpoint state and answering are here.
+    """
+
+    def _build(self):
+        scn, cfg = self.scenario, self.config
+        self.net = ConfigNet(scn.feature_dim, scn.lower, scn.upper, scn.periodic, cfg.hidden,
+                             cfg.activation, cfg.bound,
+                             home=scn.home if cfg.start_at_home else None).to(self.device)
+        self.optimizer = torch.optim.AdamW(self.net.parameters(), lr=cfg.lr,
+                                           weight_decay=cfg.weight_decay)
+        steps_per_epoch = math.ceil(cfg.n_train / cfg.batch_size)
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(
+            self.optimizer, lr_lambda=lr_schedule(cfg, steps_per_epoch))
+
+    def propose(self, targets):
+        self.net.eval()
+        return self.net(self.scenario.features(targets))
+
+    def batch_loss(self, configs: torch.Tensor, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Scalar loss of the network's ``configs (b, out_dim)`` on one minibatch ``batch``."""
+        raise NotImplementedError
+
+    def train_epoch(self, data, generator, on_step=None):
+        cfg = self.config
+        self.net.train()
+        data = {k: v.to(self.device) for k, v in data.items()}
+        feats = self.scenario.features(data["targets"])
+        n = len(feats)
+        perm = torch.randperm(n, generator=generator).to(self.device)
+        total, steps = torch.zeros((), device=self.device), 0
+        for i in range(0, n, cfg.batch_size):
+            idx = perm[i : i + cfg.batch_size]
+            loss = self.batch_loss(self.net(feats[idx]), {k: v[idx] for k, v in data.items()})
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            if on_step is not None:
+                on_step(self.net)
+            self.optimizer.step()
+            self.scheduler.step()
+            total += loss.detach() * len(idx)
+            steps += 1
+        return {"loss": float(total) / n, "steps": steps, "samples": n}
+
+    def state_dict(self):
+        return {"net": self.net.state_dict(), "optimizer": self.optimizer.state_dict(),
+                "scheduler": self.scheduler.state_dict()}
+
+    def load_state_dict(self, state):
+        self.net.load_state_dict(state["net"])
+        if "optimizer" in state:
+            self.optimizer.load_state_dict(state["optimizer"])
+            self.scheduler.load_state_dict(state["scheduler"])
+
+    def model_state(self):
+        return {"net": self.net.state_dict()}
+
+
+def lr_schedule(cfg, steps_per_epoch: int):
+    """Learning-rate multiplier per optimiser step: linear warm-up, then constant or cosine."""
+    total = max(1, cfg.epochs * steps_per_epoch)
+    warm = cfg.warmup_epochs * steps_per_epoch
+    floor = cfg.lr_min / cfg.lr
+
+    def factor(step: int) -> float:
+        if step < warm:
+            return (step + 1) / warm
+        if cfg.lr_schedule == "constant":
+            return 1.0
+        t = min(1.0, (step - warm) / max(1, total - warm))
+        return floor + (1 - floor) * 0.5 * (1 + math.cos(math.pi * t))
+
+    return factor

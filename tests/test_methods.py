@@ -1,0 +1,84 @@
+import math
+
+import pytest
+import torch
+
+import robkinet as rk
+from robkinet.scenarios import Planar2
+
+TINY = rk.TrainConfig(epochs=3, n_train=2048, n_eval=256, batch_size=128, hidden=(32, 32))
+
+
+class WidePlanar2(Planar2):
+    position_tolerance = 0.02  # 2 cm, so RS hits often enough to count
+
+
+def test_rs_hit_rate_matches_the_analytic_expectation():
+    # target at θ = (0.3, π/2): two solutions (θ2 = ±π/2), |det J| = l1·l2·|sin θ2| = 0.075,
+    # so P(hit) ≈ 2 · π r² / (|det J| · area of the joint box)
+    scn = WidePlanar2()
+    q = torch.tensor([[0.3, math.pi / 2]], dtype=torch.float64)
+    n = 400_000
+    T = scn.robot.forward(q).expand(n, 4, 4).to(torch.get_default_dtype())
+    rs = rk.make_sampler("rs").setup(scn, TINY)
+    hits = float(scn.check(rs.propose(T), T).ok.float().mean())
+    box = (2 * math.pi) * (5 * math.pi / 3)
+    expected = 2 * math.pi * 0.02**2 / (0.075 * box)
+    assert abs(hits - expected) / expected < 0.15, (hits, expected)
+
+
+def test_rs_retries_raise_accuracy_and_keep_passing_answers():
+    scn = WidePlanar2()
+    T = scn.sample_targets(300, seed=1)
+    rs = rk.make_sampler("rs").setup(scn, TINY)
+    _, ok1 = rs.sample(T, attempts=1)
+    configs, ok300 = rs.sample(T, attempts=300)
+    assert float(ok300.float().mean()) > float(ok1.float().mean()) + 0.1
+    assert torch.equal(scn.check(configs, T).ok, ok300)  # every reported success is real
+
+
+def test_ann_loss_falls_and_labels_are_the_generating_configs():
+    scn = rk.scenario("planar2")
+    ann = rk.make_sampler("ann").setup(scn, TINY)
+    data = ann.training_data(seed=3)
+    assert torch.allclose(scn.robot.forward(data["configs"].double()),
+                          data["targets"].double(), atol=1e-6)
+    h = rk.make_sampler("ann").fit(scn, TINY, progress=False)
+    assert h[-1]["loss"] < 0.7 * h[1]["loss"] and h[-1]["drp"] > 0.3
+
+
+def test_robkinet_deterministic_sampler_does_not_retry():
+    scn = rk.scenario("planar2")
+    s = rk.make_sampler("robkinet").setup(scn, TINY)
+    T = scn.sample_targets(16, seed=2)
+    a, _ = s.sample(T, attempts=1)
+    b, _ = s.sample(T, attempts=300)
+    assert torch.equal(a, b)
+
+
+@pytest.mark.parametrize("name", ["rs", "ann", "robkinet"])
+def test_every_method_answers_inside_the_limits(name):
+    scn = rk.scenario("planar2")
+    s = rk.make_sampler(name).setup(scn, TINY)
+    configs, ok = s.sample(scn.sample_targets(64, seed=4))
+    lo, hi = scn.limits_like(configs)
+    assert configs.shape == (64, 2) and ok.shape == (64,) and ok.dtype == torch.bool
+    assert bool(((configs >= lo) & (configs <= hi)).all())
+
+
+def test_ddpg_learns_on_a_tiny_budget_and_counts_its_work():
+    pytest.importorskip("stable_baselines3")
+    scn = rk.scenario("planar2")
+    cfg = TINY.replace(method="ddpg", epochs=4, hidden=(64, 64))
+    s = rk.make_sampler("ddpg")
+    h = s.fit(scn, cfg, progress=False)
+    assert h[-1]["drp"] > 0.2 and h[-1]["loss"] < h[1]["loss"]  # critic loss falls too
+    assert s.model.replay_buffer.size() == 20_000 + 4 * 512
+    assert h[-1]["steps"] == 4 * 16 and h[-1]["transitions"] == 4 * 512
+    assert h[-1]["samples"] == 4 * 16 * 128 and len(h[-1]["grad_pca"]) == 3
+    T = scn.sample_targets(8, seed=3)
+    a, _ = s.sample(T)
+    b, _ = s.sample(T)
+    assert torch.equal(a, b)  # the actor answers without exploration noise
+    q = s.q_values(T, a)
+    assert q.shape == (8,) and torch.isfinite(q).all()
