@@ -65,6 +65,23 @@ class Planar2(Scenario):
         pos, _ = self.task_error(configs, targets)
         return pos + self.limit_violation(configs)
 
+    def solutions(self, targets: torch.Tensor) -> torch.Tensor:
+        """Closed-form IK: ``targets (n, 4, 4)`` → ``(n, 2, 2)``, both elbows (θ2 ≥ 0 first).
+
+        Positions out of reach give the nearest stretched or folded configuration; a solution
+        may lie outside the θ2 limits (check it with :meth:`check`).
+        """
+        l1, l2 = (float(v) for v in self.robot.lengths)
+        p = targets[..., :2, 3]
+        c2 = (((p * p).sum(-1) - l1**2 - l2**2) / (2 * l1 * l2)).clamp(-1, 1)
+        sols = []
+        for sign in (1.0, -1.0):
+            t2 = sign * torch.acos(c2)
+            t1 = torch.atan2(p[..., 1], p[..., 0]) - torch.atan2(l2 * torch.sin(t2),
+                                                                 l1 + l2 * torch.cos(t2))
+            sols.append(torch.stack([torch.atan2(torch.sin(t1), torch.cos(t1)), t2], -1))
+        return torch.stack(sols, dim=-2)
+
     def target_from_values(self, values):
         if len(values) not in (2, 3):
             raise InvalidInputError(

@@ -1,0 +1,82 @@
+"""The paper's 2-DOF figures: the CFS, outputs over training, DRP, gradient PCA, critic Q maps.
+
+The runs behind (b)–(e) are short trainings of the tuned methods (tuning cached under
+``out/tuning``, shared with the tables), recorded epoch by epoch.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from ..errors import InvalidInputError
+from ..methods import make_sampler
+from ..scenarios import scenario as make_scenario
+from ..training import fit
+from .budgets import Budget
+from .comparison import TRAINABLE, tune
+
+__all__ = ["make_figures", "FIGURE_EPOCHS"]
+
+#: epochs of the recorded runs per budget
+FIGURE_EPOCHS = {"smoke": 2, "full": 40}
+PROBE_SEED = 77  # the fixed targets whose answers are followed over training
+
+
+def make_figures(scn_name: str, b: Budget, out: Path, progress: bool = True) -> list[Path]:
+    from .. import plots
+
+    if scn_name != "planar2":
+        raise InvalidInputError("figures are drawn for the 2-DOF scenario only: --scenario planar2")
+    scn = make_scenario(scn_name)
+    figdir = out / "figures"
+    probes = scn.sample_targets(5, seed=PROBE_SEED, dtype=torch.float64)
+    q_targets = probes[:2]
+    epochs = FIGURE_EPOCHS.get(b.name, 40)
+    q_epochs = sorted({1, max(1, epochs // 8), max(1, epochs // 2), epochs})
+    grid = _theta_grid(scn, 90)
+
+    histories, tracks, qmaps = {}, {}, {}
+    for method in TRAINABLE:
+        cfg = tune(scn_name, method, b, out).replace(epochs=epochs, seed=0)
+        track: list[torch.Tensor] = []
+        maps: dict[int, torch.Tensor] = {}
+
+        def on_epoch(epoch, sampler, track=track, maps=maps, method=method):
+            configs, _ = sampler.sample(probes.float())
+            track.append(scn.robot.forward(configs.double())[:, :2, 3])
+            if method == "ddpg" and epoch in q_epochs:
+                maps[epoch] = torch.stack([_q_map(sampler, T, grid) for T in q_targets])
+
+        s = make_sampler(method)
+        first = s.setup(scn, cfg).sample(probes.float())[0]
+        track.append(scn.robot.forward(first.double())[:, :2, 3])
+        histories[method] = fit(s, scn, cfg, progress=progress, on_epoch=on_epoch)
+        tracks[method] = torch.stack(track)
+        qmaps = maps or qmaps
+
+    true = torch.stack([-scn.loss(grid, T.expand(len(grid), 4, 4)) for T in q_targets])
+    return [
+        plots.plot_cfs(scn, probes[:3], figdir / "a_cfs.png"),
+        plots.plot_training_tracks(scn, probes, tracks, figdir / "b_outputs_over_training.png"),
+        plots.plot_drp({_label(m): h for m, h in histories.items()}, figdir / "c_drp.png"),
+        plots.plot_grad_pca({_label(m): h for m, h in histories.items()}, figdir / "d_grad_pca.png"),
+        plots.plot_q_maps(scn, q_targets, grid, qmaps, true, figdir / "e_critic_q_maps.png"),
+    ]
+
+
+def _label(method: str) -> str:
+    return {"ann": "ANN", "ddpg": "DDPG", "robkinet": "RobKiNet"}[method]
+
+
+def _theta_grid(scn, n: int) -> torch.Tensor:
+    lo, hi = scn.lower, scn.upper
+    t1 = torch.linspace(float(lo[0]), float(hi[0]), n, dtype=torch.float64)
+    t2 = torch.linspace(float(lo[1]), float(hi[1]), n, dtype=torch.float64)
+    a, b = torch.meshgrid(t1, t2, indexing="ij")
+    return torch.stack([a.flatten(), b.flatten()], -1)
+
+
+def _q_map(sampler, T: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
+    return sampler.q_values(T.expand(len(grid), 4, 4).float(), grid.float()).double()
