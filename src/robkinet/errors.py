@@ -13,6 +13,7 @@ __all__ = [
     "UnknownNameError",
     "CheckpointError",
     "RunDirectoryError",
+    "lookup",
 ]
 
 
@@ -41,3 +42,11 @@ class CheckpointError(RobkinetError, OSError):
 
 class RunDirectoryError(RobkinetError, OSError):
     """A run directory cannot be used as asked (it exists, or it does not)."""
+
+
+def lookup(kind: str, table: dict, name: str):
+    """``table[name]``, or :class:`UnknownNameError` listing the valid names of ``kind``."""
+    try:
+        return table[name]
+    except (KeyError, TypeError):
+        raise UnknownNameError(kind, str(name), tuple(table)) from None

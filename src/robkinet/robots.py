@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from .errors import UnknownNameError
+from .errors import lookup
 from .kinematics import Chain, DHChain, MobileBaseArm, PlanarChain, mount_offset
 
 __all__ = ["robot", "ROBOT_NAMES", "UR10E_DH", "AMMR_MOUNT_HEIGHT", "AMMR_BASE_LIMITS"]
@@ -45,7 +45,4 @@ ROBOT_NAMES = tuple(_ROBOTS)
 
 def robot(name: str) -> Chain:
     """A named robot: ``"planar2"``, ``"ur10e"`` or ``"ammr9"``. Each call builds a new object."""
-    try:
-        return _ROBOTS[name]()
-    except KeyError:
-        raise UnknownNameError("robot", name, ROBOT_NAMES) from None
+    return lookup("robot", _ROBOTS, name)()

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ..errors import UnknownNameError
+from ..errors import lookup
 
 __all__ = ["Budget", "BUDGETS", "budget"]
 
@@ -43,7 +43,4 @@ BUDGETS = {
 
 
 def budget(name: str) -> Budget:
-    try:
-        return BUDGETS[name]
-    except KeyError:
-        raise UnknownNameError("budget", name, tuple(BUDGETS)) from None
+    return lookup("budget", BUDGETS, name)

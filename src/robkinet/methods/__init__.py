@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ..errors import UnknownNameError
+from ..errors import lookup
 from .base import Sampler
 from .ddpg import DDPGSampler
 from .network import NetworkSampler
@@ -20,7 +20,4 @@ METHOD_NAMES = tuple(_METHODS)
 
 def make_sampler(name: str) -> Sampler:
     """An un-built sampler of method ``name`` (call ``setup`` or ``fit`` next)."""
-    try:
-        return _METHODS[name]()
-    except KeyError:
-        raise UnknownNameError("method", name, METHOD_NAMES) from None
+    return lookup("method", _METHODS, name)()

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ..errors import UnknownNameError
+from ..errors import lookup
 from .base import CheckResult, Scenario
 from .planar2 import Planar2
 
@@ -14,7 +14,4 @@ SCENARIO_NAMES = tuple(_SCENARIOS)
 
 def scenario(name: str) -> Scenario:
     """A named scenario (``"planar2"``; the AMMR scenarios join later). Each call builds a new one."""
-    try:
-        return _SCENARIOS[name]()
-    except KeyError:
-        raise UnknownNameError("scenario", name, SCENARIO_NAMES) from None
+    return lookup("scenario", _SCENARIOS, name)()
