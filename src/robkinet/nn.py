@@ -32,8 +32,9 @@ def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int, activation: str = "s
 class BoundedHead(nn.Module):
     """Maps raw network outputs to configurations that lie inside the limits by construction.
 
-    * A periodic coordinate (a joint spanning one full turn) takes two raw outputs
-      ``(c, s)`` and becomes ``lo + ((atan2(s, c) − lo) mod 2π)``: no seam anywhere.
+    * A periodic coordinate (a joint whose limits span at least [−π, π]) takes two raw
+      outputs ``(c, s)`` and becomes ``atan2(s, c)`` in (−π, π]: no seam anywhere, and every
+      orientation of the joint is reachable.
     * A bounded coordinate takes one raw output ``u`` and becomes
       ``mid + half · sin(u)`` (``bound="sin"``, reaches both limits at finite ``u``) or
       ``mid + half · tanh(u)`` (``bound="tanh"``, the limits are asymptotes), or
@@ -56,6 +57,11 @@ class BoundedHead(nn.Module):
         self.register_buffer("lower", lower)
         self.register_buffer("upper", upper)
         self.periodic = tuple(periodic)
+        for i, p in enumerate(self.periodic):
+            if p and not (lower[i] <= -math.pi + 1e-6 and upper[i] >= math.pi - 1e-6):
+                raise InvalidInputError(f"output {i} is periodic but its limits "
+                                        f"[{float(lower[i]):.4f}, {float(upper[i]):.4f}] do not "
+                                        "span [-pi, pi]")
         self.raw_dim = sum(2 if p else 1 for p in self.periodic)
 
     def forward(self, raw: torch.Tensor) -> torch.Tensor:
@@ -63,9 +69,7 @@ class BoundedHead(nn.Module):
         outs, j = [], 0
         for i, p in enumerate(self.periodic):
             if p:
-                ang = torch.atan2(raw[..., j + 1], raw[..., j])
-                lo = self.lower[i]
-                outs.append(lo + torch.remainder(ang - lo, 2 * math.pi))
+                outs.append(torch.atan2(raw[..., j + 1], raw[..., j]))
                 j += 2
             else:
                 outs.append(self.mid[i] + self.half_range[i] * squash(raw[..., j]))

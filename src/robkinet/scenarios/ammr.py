@@ -1,0 +1,181 @@
+"""The 9-DOF AMMR at the battery workstation: decoupled (``ammr-dc``) and whole-body
+(``ammr-wbc``) control (DESIGN §2).
+
+Both share the bolt targets, the base rules and a target encoding; they differ in what the
+network outputs and how a configuration is checked:
+
+* ``ammr-dc`` outputs the base (ψ, x, y). From that base the UR10e's closed-form IK gives
+  8 branches; the target is met when one of them, within the joint limits, reaches it within
+  1 mm and 1°. The differentiable loss is the pose error of the best *clamped* branch (which
+  measures how far the target is out of reach from that base) plus the base hinges.
+* ``ammr-wbc`` outputs all nine values; FK is checked directly.
+
+Loss weights: position in metres plus ``ROT_WEIGHT`` · rotation in radians, with
+``ROT_WEIGHT = 1 mm / 1°`` so that the tolerance box is square (1° costs what 1 mm costs),
+plus the base's hinge distance (keep-out, workcell) in metres at weight 1, so a base 1 cm
+inside the keep-out zone costs what 1 cm of position error costs.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from ..errors import InvalidInputError
+from ..kinematics import invert, make_transform, pose_error, rot_x, rot_z
+from ..kinematics.ur_ik import ur_ik_clamped
+from ..robots import AMMR_BASE_LIMITS, robot
+from .base import CheckResult, Scenario
+from .workstation import Workstation
+
+__all__ = ["AmmrScenario", "AmmrDC", "AmmrWBC", "ROT_WEIGHT"]
+
+ROT_WEIGHT = 1e-3 / math.radians(1.0)  # metres per radian: 1° ≙ 1 mm
+#: a base position straight out from the pack's long side: where learned samplers start
+HOME_BASE = (-math.pi / 2, 0.0, -1.3)
+
+
+class AmmrScenario(Scenario):
+    """Shared parts of the AMMR scenarios (targets, encoding, base rules, labels)."""
+
+    position_tolerance = 1e-3
+    rotation_tolerance = math.radians(1.0)
+
+    def __init__(self, output_names, lower, upper, periodic, home,
+                 workstation: Workstation | None = None):
+        self.ws = workstation or Workstation()
+        ammr = robot("ammr9")
+        super().__init__(ammr, output_names, lower, upper, periodic, home=home)
+        self.arm = ammr.arm
+
+    # targets ------------------------------------------------------------------
+    def _features(self, targets):
+        ws = self.ws
+        c = torch.tensor([*ws.pack_center, sum(ws.bolt_height) / 2], dtype=targets.dtype,
+                         device=targets.device)
+        scale = torch.tensor([ws.pack_size[0] / 2, ws.pack_size[1] / 2, 0.5],
+                             dtype=targets.dtype, device=targets.device)
+        p = (targets[..., :3, 3] - c) / scale
+        R = targets[..., :3, :3]
+        return torch.cat([p, R[..., :, 0], R[..., :, 2]], dim=-1)
+
+    def target_from_values(self, values):
+        if len(values) not in (3, 4):
+            raise InvalidInputError(f"{self.name} target: expected X Y Z [YAW] (metres, radians; "
+                                    f"tool pointing down), got {len(values)} numbers")
+        if not all(math.isfinite(v) for v in values):
+            raise InvalidInputError(f"{self.name} target: values must be finite")
+        x, y, z = (float(v) for v in values[:3])
+        yaw = torch.tensor(float(values[3]) if len(values) == 4 else 0.0, dtype=torch.float64)
+        R = rot_z(yaw) @ rot_x(torch.tensor(math.pi, dtype=torch.float64))
+        return make_transform(R, torch.tensor([x, y, z], dtype=torch.float64))[None]
+
+    # the arm from a base ------------------------------------------------------
+    def best_branch(self, base: torch.Tensor, targets: torch.Tensor):
+        """From bases ``(n, 3)``: the best clamped IK branch for each target.
+
+        Returns ``(q_arm (n, 6), position error (n,), rotation error (n,), exact (n,) bool)``;
+        ``exact`` says the branch exists without clamping.
+        """
+        T_local = invert(self.robot.mount_pose(base)) @ targets
+        Q, valid = ur_ik_clamped(self.arm, T_local)
+        pos, rot = pose_error(self.arm._forward(Q), T_local.unsqueeze(-3))
+        lo, hi = self.arm.limits_like(Q)
+        inside = ((Q >= lo) & (Q <= hi)).all(-1)
+        cost = pos + ROT_WEIGHT * rot + 10.0 * (~(valid & inside)).to(pos.dtype) * pos.detach()
+        k = cost.argmin(-1, keepdim=True)
+        take = lambda x: x.gather(-1, k).squeeze(-1)  # noqa: E731
+        q = Q.gather(-2, k.unsqueeze(-1).expand(*k.shape, 6)).squeeze(-2)
+        return q, take(pos), take(rot), take(valid & inside)
+
+    def _sample_labelled(self, n, generator):
+        """Bolts, each with a base (and arm branch) that reaches it, found by rejection: bases
+        drawn at 0.3–1.2 m from the bolt with any yaw, kept when outside the keep-out zone, inside
+        the workcell and with an exact IK branch."""
+        T = self.ws.sample_bolts(n, generator)
+        base = torch.zeros(n, 3, dtype=torch.float64)
+        arm = torch.zeros(n, 6, dtype=torch.float64)
+        todo = torch.arange(n)
+        while len(todo):
+            m = len(todo)
+            u = torch.rand(m, 3, generator=generator, dtype=torch.float64)
+            rho, bearing = 0.3 + 0.9 * u[:, 0], 2 * math.pi * u[:, 1]
+            xy = T[todo, :2, 3] + rho[:, None] * torch.stack([bearing.cos(), bearing.sin()], -1)
+            cand = torch.cat([(2 * u[:, 2:] - 1) * math.pi, xy], -1)
+            q, pos, rot, exact = self.best_branch(cand, T[todo])
+            good = (exact & self.ws.base_ok(xy) & (pos <= self.position_tolerance)
+                    & (rot <= self.rotation_tolerance))
+            base[todo[good]], arm[todo[good]] = cand[good], q[good]
+            todo = todo[~good]
+        return T, self._label(base, arm)
+
+    def _label(self, base, arm):
+        raise NotImplementedError
+
+
+class AmmrDC(AmmrScenario):
+    """Decoupled control: the network picks the base; the closed-form IK does the arm."""
+
+    name = "ammr-dc"
+
+    def __init__(self, workstation: Workstation | None = None):
+        lo, hi = AMMR_BASE_LIMITS
+        super().__init__(("psi", "x", "y"), lo, hi, (True, False, False), HOME_BASE, workstation)
+
+    def _label(self, base, arm):
+        return base
+
+    def task_error(self, configs, targets):
+        _, pos, rot, _ = self.best_branch(configs, targets)
+        return pos, rot
+
+    def loss(self, configs, targets):
+        _, pos, rot, _ = self.best_branch(configs, targets)
+        return pos + ROT_WEIGHT * rot + self.ws.base_violation(configs[..., 1:3])
+
+    def _check(self, configs, targets):
+        _, pos, rot, exact = self.best_branch(configs, targets)
+        lo, hi = self.limits_like(configs)
+        in_limits = ((configs >= lo) & (configs <= hi)).all(-1) & self.ws.base_ok(configs[..., 1:3])
+        ok = (in_limits & exact & (pos <= self.position_tolerance)
+              & (rot <= self.rotation_tolerance))
+        return CheckResult(ok, pos, rot, in_limits, self.position_tolerance,
+                           self.rotation_tolerance)
+
+    def arm_configuration(self, base: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+        """The full 9-DOF configuration ``(n, 9)`` for bases ``(n, 3)``: base + best branch."""
+        q, _, _, _ = self.best_branch(base, targets)
+        return torch.cat([base, q], -1)
+
+
+class AmmrWBC(AmmrScenario):
+    """Whole-body control: the network outputs base and arm; FK checks them."""
+
+    name = "ammr-wbc"
+
+    def __init__(self, workstation: Workstation | None = None):
+        ammr = robot("ammr9")
+        lo, hi = ammr.joint_limits
+        # every arm joint spans at least one full turn: answered as (cos, sin), so no seams
+        super().__init__(ammr.joint_names, lo, hi, (True, False, False, *[True] * 6),
+                         (*HOME_BASE, 0.0, -math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2,
+                          0.0), workstation)
+
+    def _label(self, base, arm):
+        return torch.cat([base, arm], -1)
+
+    def task_error(self, configs, targets):
+        return pose_error(self.robot._forward(configs), targets)
+
+    def loss(self, configs, targets):
+        pos, rot = self.task_error(configs, targets)
+        return (pos + ROT_WEIGHT * rot + self.ws.base_violation(configs[..., 1:3])
+                + self.limit_violation(configs))
+
+    def _check(self, configs, targets):
+        res = super()._check(configs, targets)
+        base_ok = self.ws.base_ok(configs[..., 1:3])
+        return CheckResult(res.ok & base_ok, res.position_error, res.rotation_error,
+                           res.in_limits & base_ok, res.position_tolerance,
+                           res.rotation_tolerance)

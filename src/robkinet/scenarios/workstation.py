@@ -1,0 +1,79 @@
+"""Battery workstation geometry (DESIGN §2): pack footprint, bolt targets, keep-out, workcell."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from ..errors import InvalidInputError
+from ..kinematics import make_transform, rot_x, rot_z
+
+__all__ = ["Workstation"]
+
+
+@dataclass(frozen=True)
+class Workstation:
+    """A rectangular battery pack on the floor and the rules for the mobile base around it.
+
+    All lengths in metres, in the world frame (z up). Bolts lie on the pack's top surface;
+    the tool axis points straight down and its yaw about that axis is part of the target.
+    """
+
+    #: pack footprint (length along x, width along y)
+    pack_size: tuple[float, float] = (1.6, 1.0)
+    #: pack centre (x, y)
+    pack_center: tuple[float, float] = (0.0, 0.0)
+    #: bolt heights above the floor (min, max)
+    bolt_height: tuple[float, float] = (0.70, 0.90)
+    #: bolts keep this distance from the pack's edge
+    bolt_edge_margin: float = 0.05
+    #: the base must stay outside the footprint grown by this much
+    keep_out_margin: float = 0.35
+    #: and within this distance of the pack's centre
+    cell_radius: float = 2.5
+
+    def __post_init__(self):
+        if min(self.pack_size) <= 2 * self.bolt_edge_margin:
+            raise InvalidInputError("pack_size must exceed twice bolt_edge_margin")
+        if not self.bolt_height[0] <= self.bolt_height[1]:
+            raise InvalidInputError("bolt_height must be (min, max)")
+        if self.cell_radius <= max(self.pack_size) / 2 + self.keep_out_margin:
+            raise InvalidInputError("cell_radius leaves no room outside the keep-out zone")
+
+    def sample_bolts(self, n: int, generator: torch.Generator) -> torch.Tensor:
+        """``n`` bolt targets ``T_world_tool (n, 4, 4)`` (float64): uniform on the pack top,
+        heights uniform, tool z axis straight down, yaw uniform in [−π, π)."""
+        u = torch.rand(n, 4, generator=generator, dtype=torch.float64)
+        half = torch.tensor(self.pack_size, dtype=torch.float64) / 2 - self.bolt_edge_margin
+        c = torch.tensor(self.pack_center, dtype=torch.float64)
+        xy = c + (2 * u[:, :2] - 1) * half
+        z = self.bolt_height[0] + (self.bolt_height[1] - self.bolt_height[0]) * u[:, 2]
+        yaw = (2 * u[:, 3] - 1) * math.pi
+        R = rot_z(yaw) @ rot_x(torch.tensor(math.pi, dtype=torch.float64))
+        return make_transform(R, torch.cat([xy, z[:, None]], -1))
+
+    def footprint_distance(self, xy: torch.Tensor) -> torch.Tensor:
+        """Signed distance ``(...,)`` from points ``xy (..., 2)`` to the pack's footprint
+        rectangle: positive outside, negative inside. Differentiable almost everywhere."""
+        c = torch.tensor(self.pack_center, dtype=xy.dtype, device=xy.device)
+        half = torch.tensor(self.pack_size, dtype=xy.dtype, device=xy.device) / 2
+        d = (xy - c).abs() - half
+        outside = torch.linalg.vector_norm(torch.clamp(d, min=0) + 1e-12, dim=-1)
+        inside = torch.clamp(d.max(-1).values, max=0)
+        return outside + inside
+
+    def base_violation(self, xy: torch.Tensor) -> torch.Tensor:
+        """Hinge penalty ``(...,)`` in metres: how far the base is inside the keep-out zone plus
+        how far it is outside the workcell. Zero exactly when both rules hold."""
+        c = torch.tensor(self.pack_center, dtype=xy.dtype, device=xy.device)
+        keep = torch.relu(self.keep_out_margin - self.footprint_distance(xy))
+        cell = torch.relu(torch.linalg.vector_norm(xy - c, dim=-1) - self.cell_radius)
+        return keep + cell
+
+    def base_ok(self, xy: torch.Tensor) -> torch.Tensor:
+        """``(...,)`` bool: outside the keep-out zone and inside the workcell."""
+        c = torch.tensor(self.pack_center, dtype=xy.dtype, device=xy.device)
+        return ((self.footprint_distance(xy) >= self.keep_out_margin)
+                & (torch.linalg.vector_norm(xy - c, dim=-1) <= self.cell_radius))
