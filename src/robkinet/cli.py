@@ -71,11 +71,12 @@ def _load(args):
     return load_run(args.run, device=args.device)
 
 
-def _format_eval(ev: dict) -> str:
-    pe = ev["position_error_m"]
-    pct = "  ".join(f"{k} {1e3 * v:.4f}" for k, v in pe.items())
+def _format_eval(ev: dict, with_rotation: bool) -> str:
+    pct = "  ".join(f"{k} {1e3 * v:.4f}" for k, v in ev["position_error_m"].items())
+    rot = "  ".join(f"{k} {math.degrees(v):.4f}" for k, v in ev["rotation_error_rad"].items())
     return (f"accuracy {100 * ev['accuracy']:.2f} % of {ev['n_targets']} held-out targets "
-            f"(attempts {ev['attempts']})\nposition error (mm): {pct}")
+            f"(attempts {ev['attempts']})\nposition error (mm): {pct}"
+            + (f"\nrotation error (deg): {rot}" if with_rotation else ""))
 
 
 def cmd_evaluate(args) -> int:
@@ -86,7 +87,7 @@ def cmd_evaluate(args) -> int:
     sampler = _load(args)
     targets = sampler.scenario.sample_targets(args.n, seed=args.seed)
     ev = evaluate(sampler, targets, attempts=args.attempts)
-    print(_format_eval(ev))
+    print(_format_eval(ev, sampler.scenario.rotation_tolerance is not None))
     if args.json:
         atomic_write_json(args.json, ev)
     return 0
@@ -176,7 +177,8 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--pretrained", metavar="SCENARIO", help="a shipped sampler, e.g. planar2")
     src.add_argument("--run", metavar="DIR", help="a run directory")
     s.add_argument("--target", type=float, nargs="+", required=True, metavar="V",
-                   help="target values; planar2: X Y [YAW] in metres/radians")
+                   help="target values, metres/radians; planar2: X Y [YAW]; ammr-dc, ammr-wbc: "
+                   "X Y Z [YAW] of a bolt in the world frame (tool pointing down)")
     s.add_argument("--device", default="cpu", help="torch device [cpu]")
     s.set_defaults(fn=cmd_sample)
 
