@@ -103,8 +103,13 @@ def cmd_sample(args) -> int:
     print("configuration: " + ", ".join(
         f"{n} = {v:+.6f}" + (f" ({math.degrees(v):+.2f} deg)" if n.startswith(("theta", "q", "psi"))
                              else "") for n, v in zip(scn.output_names, q, strict=True)))
+    if hasattr(scn, "arm_configuration"):  # decoupled control: the arm from the closed-form IK
+        arm = scn.arm_configuration(configs, target.to(configs))[0, 3:].tolist()
+        print("arm (best IK branch): " + ", ".join(f"q{i + 1} = {v:+.6f}" for i, v in enumerate(arm)))
+    rot = (f", rotation error {math.degrees(float(res.rotation_error[0])):.4f} deg"
+           if scn.rotation_tolerance is not None else "")
     print(f"check: {'ok' if bool(ok[0]) else 'FAILED'} — position error "
-          f"{1e3 * float(res.position_error[0]):.4f} mm, {res.reasons()[0]}")
+          f"{1e3 * float(res.position_error[0]):.4f} mm{rot}; {res.reasons()[0]}")
     return 0 if bool(ok[0]) else 1
 
 
