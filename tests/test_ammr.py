@@ -52,7 +52,7 @@ def test_dc_base_in_keep_out_fails_and_wbc_agrees_with_dc():
     res = dc.check(bad, T)
     assert not res.ok.any() and not res.in_limits.any()
     assert "outside the joint limits" in res.reasons()[0]
-    assert bool((dc.loss(bad, T) >= 0.35).all())  # the keep-out hinge alone
+    assert bool((dc.loss(bad, T) >= 0.35).all())  # the keep-out hinge alone (plus slack)
 
 
 def test_dc_loss_gradient_matches_finite_differences():

@@ -13,7 +13,10 @@ network outputs and how a configuration is checked:
 Loss weights: position in metres plus ``ROT_WEIGHT`` · rotation in radians, with
 ``ROT_WEIGHT = 1 mm / 1°`` so that the tolerance box is square (1° costs what 1 mm costs),
 plus the base's hinge distance (keep-out, workcell) in metres at weight 1, so a base 1 cm
-inside the keep-out zone costs what 1 cm of position error costs.
+inside the keep-out zone costs what 1 cm of position error costs. The loss's hinges start
+``BASE_SLACK`` = 1 cm inside the allowed region: without it trained bases settle exactly on
+the keep-out line, half of them a hair inside (measured: 1.35 % of held-out bolts failed that
+way for ammr-dc); the exact check uses the true rule.
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ from .workstation import Workstation
 __all__ = ["AmmrScenario", "AmmrDC", "AmmrWBC", "ROT_WEIGHT"]
 
 ROT_WEIGHT = 1e-3 / math.radians(1.0)  # metres per radian: 1° ≙ 1 mm
+BASE_SLACK = 0.01  # metres: the loss keeps the base this far inside the allowed region
 #: a base position straight out from the pack's long side: where learned samplers start
 HOME_BASE = (-math.pi / 2, 0.0, -1.3)
 
@@ -91,8 +95,8 @@ class AmmrScenario(Scenario):
 
     def _sample_labelled(self, n, generator):
         """Bolts, each with a base (and arm branch) that reaches it, found by rejection: bases
-        drawn at 0.3–1.2 m from the bolt with any yaw, kept when outside the keep-out zone, inside
-        the workcell and with an exact IK branch."""
+        drawn at 0.3–1.2 m from the bolt with any yaw, kept when at least ``BASE_SLACK`` clear of
+        the keep-out zone and the workcell's edge and with an exact IK branch."""
         T = self.ws.sample_bolts(n, generator)
         base = torch.zeros(n, 3, dtype=torch.float64)
         arm = torch.zeros(n, 6, dtype=torch.float64)
@@ -104,7 +108,8 @@ class AmmrScenario(Scenario):
             xy = T[todo, :2, 3] + rho[:, None] * torch.stack([bearing.cos(), bearing.sin()], -1)
             cand = torch.cat([(2 * u[:, 2:] - 1) * math.pi, xy], -1)
             q, pos, rot, exact = self.best_branch(cand, T[todo])
-            good = (exact & self.ws.base_ok(xy) & (pos <= self.position_tolerance)
+            good = (exact & (self.ws.base_violation(xy, BASE_SLACK) == 0)
+                    & (pos <= self.position_tolerance)
                     & (rot <= self.rotation_tolerance))
             base[todo[good]], arm[todo[good]] = cand[good], q[good]
             todo = todo[~good]
@@ -132,7 +137,7 @@ class AmmrDC(AmmrScenario):
 
     def loss(self, configs, targets):
         _, pos, rot, _ = self.best_branch(configs, targets)
-        return pos + ROT_WEIGHT * rot + self.ws.base_violation(configs[..., 1:3])
+        return pos + ROT_WEIGHT * rot + self.ws.base_violation(configs[..., 1:3], BASE_SLACK)
 
     def _check(self, configs, targets):
         _, pos, rot, exact = self.best_branch(configs, targets)
@@ -170,7 +175,7 @@ class AmmrWBC(AmmrScenario):
 
     def loss(self, configs, targets):
         pos, rot = self.task_error(configs, targets)
-        return (pos + ROT_WEIGHT * rot + self.ws.base_violation(configs[..., 1:3])
+        return (pos + ROT_WEIGHT * rot + self.ws.base_violation(configs[..., 1:3], BASE_SLACK)
                 + self.limit_violation(configs))
 
     def _check(self, configs, targets):

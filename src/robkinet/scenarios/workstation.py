@@ -64,12 +64,13 @@ class Workstation:
         inside = torch.clamp(d.max(-1).values, max=0)
         return outside + inside
 
-    def base_violation(self, xy: torch.Tensor) -> torch.Tensor:
+    def base_violation(self, xy: torch.Tensor, slack: float = 0.0) -> torch.Tensor:
         """Hinge penalty ``(...,)`` in metres: how far the base is inside the keep-out zone plus
-        how far it is outside the workcell. Zero exactly when both rules hold."""
+        how far it is outside the workcell, each rule tightened by ``slack``. With
+        ``slack = 0`` it is zero exactly when both rules hold."""
         c = torch.tensor(self.pack_center, dtype=xy.dtype, device=xy.device)
-        keep = torch.relu(self.keep_out_margin - self.footprint_distance(xy))
-        cell = torch.relu(torch.linalg.vector_norm(xy - c, dim=-1) - self.cell_radius)
+        keep = torch.relu(self.keep_out_margin + slack - self.footprint_distance(xy))
+        cell = torch.relu(torch.linalg.vector_norm(xy - c, dim=-1) - self.cell_radius + slack)
         return keep + cell
 
     def base_ok(self, xy: torch.Tensor) -> torch.Tensor:
