@@ -103,3 +103,14 @@ def test_config_validation():
         rk.TrainConfig(loss="l7")
     with pytest.raises(rk.InvalidInputError, match="unknown config fields: nope"):
         rk.TrainConfig().replace(nope=1)
+
+
+def test_stop_at_drp_ends_early_and_stays_resumable(tmp_path):
+    scn = rk.scenario("planar2")
+    cfg = TINY.replace(epochs=6)
+    h = rk.make_sampler("robkinet").fit(scn, cfg, out_dir=tmp_path, progress=False,
+                                        stop_at_drp=0.5)
+    first = next(r["epoch"] for r in h if r["drp"] >= 0.5)
+    assert h[-1]["epoch"] == first < 6 and not (tmp_path / MODEL).exists()
+    h2 = rk.make_sampler("robkinet").fit(scn, cfg, out_dir=tmp_path, resume=True, progress=False)
+    assert h2[-1]["epoch"] == 6 and (tmp_path / MODEL).exists()

@@ -102,7 +102,8 @@ def _prepare_dir(out_dir: Path | None, config: TrainConfig, resume: bool, overwr
 
 def fit(sampler, scenario: Scenario, config: TrainConfig, *, out_dir: str | Path | None = None,
         resume: bool = False, overwrite: bool = False, progress: bool = True,
-        on_step=None, on_epoch=None, stop_after: int | None = None) -> list[dict]:
+        on_step=None, on_epoch=None, stop_after: int | None = None,
+        stop_at_drp: float | None = None) -> list[dict]:
     """Train ``sampler`` on ``scenario``; returns the history (one dict per epoch, 0 = untrained).
 
     Args:
@@ -114,6 +115,8 @@ def fit(sampler, scenario: Scenario, config: TrainConfig, *, out_dir: str | Path
         on_epoch: ``on_epoch(epoch, sampler)`` after each epoch's evaluation (figures).
         stop_after: end after this epoch although ``config.epochs`` is larger (the schedule
             stays the full run's; ``resume`` later continues it). No ``model.ckpt`` then.
+        stop_at_drp: likewise end after the first epoch whose DRP reaches this fraction
+            (enough for "epochs to X % DRP" without paying for the rest of the schedule).
     """
     out = Path(out_dir) if out_dir is not None else None
     state = _prepare_dir(out, config, resume, overwrite)
@@ -160,6 +163,8 @@ def fit(sampler, scenario: Scenario, config: TrainConfig, *, out_dir: str | Path
             history[-1]["grad_pca"] = recorder.epoch_ratios()
         if on_epoch is not None:
             on_epoch(epoch, sampler)
+        if stop_at_drp is not None and history[-1]["drp"] >= stop_at_drp:
+            last_epoch = epoch
         bar.set_postfix(loss=f"{stats['loss']:.2e}", drp=f"{history[-1]['drp']:.4f}",
                         acc=f"{ev['accuracy']:.4f}")
         if out is not None:
@@ -168,6 +173,8 @@ def fit(sampler, scenario: Scenario, config: TrainConfig, *, out_dir: str | Path
                 "sampler": sampler.state_dict(), "history": history,
                 "rng": {"shuffle": shuffle.get_state(), "torch": torch.get_rng_state()},
             })
+        if epoch == last_epoch:
+            break
     bar.close()
     if out is not None:
         if last_epoch == config.epochs:

@@ -70,25 +70,36 @@ def tune(scn_name: str, method: str, b: Budget, out: Path, progress: bool = Fals
 
 
 def trained_run(scn_name: str, method: str, seed: int, b: Budget, out: Path,
-                progress: bool = True):
-    """The tuned method trained with ``seed``: loaded if finished, resumed if interrupted."""
+                progress: bool = True, stop_at_drp: float | None = None):
+    """The tuned method trained with ``seed``: loaded if finished, resumed if interrupted.
+
+    With ``stop_at_drp`` the run may end at the first epoch reaching that DRP (it stays
+    resumable); otherwise it trains to the budget's cap."""
     cfg = (tune(scn_name, method, b, out) if method in TRAINABLE
            else base_config(scn_name, method, b)).replace(seed=seed)
     run = out / "runs" / f"{method}-{scn_name}-s{seed}"
-    if (run / MODEL).exists():
+    if (run / MODEL).exists() or (stop_at_drp is not None and _reached(run, stop_at_drp)):
         history = json.loads((run / METRICS).read_text())["history"]
-        return load_run(run), history
+        return (load_run(run) if (run / MODEL).exists() else None), history
     sampler = make_sampler(method)
     history = fit(sampler, make_scenario(scn_name), cfg, out_dir=run,
-                  resume=(run / CHECKPOINT).exists(), progress=progress)
+                  resume=(run / CHECKPOINT).exists(), progress=progress, stop_at_drp=stop_at_drp)
     return sampler, history
+
+
+def _reached(run: Path, threshold: float) -> bool:
+    if not (run / METRICS).exists():
+        return False
+    return any(r["drp"] >= threshold for r in json.loads((run / METRICS).read_text())["history"])
 
 
 def table1(scn_name: str, seeds: int, b: Budget, out: Path, progress: bool = True) -> list[dict]:
     """Epochs (and steps, samples, seconds) to 98 % DRP per trainable method, mean over seeds."""
     rows = []
     for method in TRAINABLE:
-        per = [summarize(trained_run(scn_name, method, s, b, out, progress)[1])
+        # seed 0 trains to the cap (table 2 uses it); the others stop once they reach 98 % DRP
+        per = [summarize(trained_run(scn_name, method, s, b, out, progress,
+                                     stop_at_drp=None if s == 0 else 0.98)[1])
                for s in range(seeds)]
         e = [p["epochs_to_98_drp"] for p in per]
         reached = all(x is not None for x in e)
@@ -103,8 +114,8 @@ def table1(scn_name: str, seeds: int, b: Budget, out: Path, progress: bool = Tru
             "steps_to_98_drp": mean("steps_to_98_drp"),
             "samples_to_98_drp": mean("samples_to_98_drp"),
             "seconds_to_98_drp": mean("seconds_to_98_drp"),
-            "final_drp": {"mean": sum(p["final_drp"] for p in per) / len(per),
-                          "per_seed": [p["final_drp"] for p in per]},
+            "final_drp_seed0": per[0]["final_drp"],
+            "epochs_trained": [p["final_epoch"] for p in per],
             "paper_epochs": PAPER["table1"].get(scn_name, {}).get(method),
         })
     ddpg = next(r for r in rows if r["method"] == "ddpg")["epochs_to_98_drp"]["mean"]

@@ -25,7 +25,7 @@ def _num(x, fmt="{:.2f}", none="not reached"):
 
 def table1_markdown(rows: list[dict]) -> str:
     out = ["| scenario | method | epochs to 98 % DRP (mean; per seed) | paper | factor vs DDPG "
-           "| steps | samples | seconds | final DRP | cap (epochs) | budget |",
+           "| steps | samples | seconds | final DRP (seed 0, at cap) | cap (epochs) | budget |",
            "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         e = r["epochs_to_98_drp"]
@@ -39,7 +39,7 @@ def table1_markdown(rows: list[dict]) -> str:
             f"{_num(r['factor_vs_ddpg'], '{:.2f}×', '—')} | {_num(r['steps_to_98_drp'], '{:.0f}', '—')} | "
             f"{_num(r['samples_to_98_drp'], '{:.0f}', '—')} | "
             f"{_num(r['seconds_to_98_drp'], '{:.1f}', '—')} | "
-            f"{100 * r['final_drp']['mean']:.2f} % | {r['epochs_cap']} | {r['budget']} |")
+            f"{100 * r['final_drp_seed0']:.2f} % | {r['epochs_cap']} | {r['budget']} |")
     return "\n".join(out) + "\n"
 
 
