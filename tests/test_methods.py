@@ -82,3 +82,20 @@ def test_ddpg_learns_on_a_tiny_budget_and_counts_its_work():
     assert torch.equal(a, b)  # the actor answers without exploration noise
     q = s.q_values(T, a)
     assert q.shape == (8,) and torch.isfinite(q).all()
+
+
+def test_non_finite_steps_are_skipped_not_applied():
+    scn = rk.scenario("planar2")
+    s = rk.make_sampler("robkinet").setup(scn, TINY)
+    calls = {"n": 0}
+    real = s.batch_loss
+
+    def poisoned(configs, batch):
+        calls["n"] += 1
+        loss = real(configs, batch)
+        return loss * float("nan") if calls["n"] % 2 else loss
+
+    s.batch_loss = poisoned
+    stats = s.train_epoch(s.training_data(0), torch.Generator().manual_seed(0))
+    assert stats["skipped_steps"] == 8 and stats["steps"] == 8
+    assert all(torch.isfinite(p).all() for p in s.net.parameters())

@@ -18,6 +18,7 @@ import math
 import torch
 
 from .chains import DHChain
+from .safe import safe_acos, safe_atan2
 from .transforms import invert
 
 __all__ = ["UR_BRANCHES", "ur_ik", "ur_ik_clamped"]
@@ -31,18 +32,18 @@ def _wrap(a: torch.Tensor) -> torch.Tensor:
 
 def _solve(chain: DHChain, T: torch.Tensor, clamp: bool):
     c = chain._constants(T)
-    d1, a2, a3, d4, d5, d6 = c["d"][0], c["a"][1], c["a"][2], c["d"][3], c["d"][4], c["d"][5]
+    a2, a3, d4, d6 = c["a"][1], c["a"][2], c["d"][3], c["d"][5]
     eps = 1e-12
 
     def acos(x):
         ok = x.abs() <= 1.0
-        return torch.acos(x.clamp(-1.0, 1.0) if clamp else x), ok
+        return safe_acos(x.clamp(-1.0, 1.0) if clamp else x), ok
 
     p, R = T[..., :3, 3], T[..., :3, :3]
     z6 = R[..., :, 2]
     p5 = p - d6 * z6
     r = torch.sqrt(p5[..., 0] ** 2 + p5[..., 1] ** 2 + eps)
-    psi = torch.atan2(p5[..., 1], p5[..., 0])
+    psi = safe_atan2(p5[..., 1], p5[..., 0])
     phi, ok1 = acos(d4 / r)
     sols, valid = [], []
     for s1 in (1.0, -1.0):
@@ -54,9 +55,10 @@ def _solve(chain: DHChain, T: torch.Tensor, clamp: bool):
         for s5 in (1.0, -1.0):
             t5 = s5 * t5_abs
             s5v = torch.sin(t5)
-            # near s5 = 0 (wrist singular) θ6 is free: atan2 of ~0 picks a finite value
-            t6 = torch.atan2(-u6[..., 1] * torch.sign(s5v + 1e-300 * s5),
-                             u6[..., 0] * torch.sign(s5v + 1e-300 * s5))
+            # sign of sin θ5 (θ5 = 0 exactly counts as its branch's sign); near sin θ5 = 0
+            # (wrist singular) θ6 is free and atan2 of ~0 picks some finite value
+            sgn = torch.where(s5v == 0, torch.full_like(s5v, s5), torch.sign(s5v))
+            t6 = safe_atan2(-u6[..., 1] * sgn, u6[..., 0] * sgn)
             q_partial = torch.stack([t1, t5, t6], -1)
             A = chain.link_transforms(_pad(q_partial, T))
             T14 = invert(A[..., 0, :, :]) @ T @ invert(A[..., 5, :, :]) @ invert(A[..., 4, :, :])
@@ -65,13 +67,12 @@ def _solve(chain: DHChain, T: torch.Tensor, clamp: bool):
             t3_abs, ok3 = acos(c3)
             for s3 in (1.0, -1.0):
                 t3 = s3 * t3_abs
-                t2 = torch.atan2(y, x) - torch.atan2(a3 * torch.sin(t3), a2 + a3 * torch.cos(t3))
-                theta = torch.atan2(T14[..., 1, 0], T14[..., 0, 0])
+                t2 = safe_atan2(y, x) - safe_atan2(a3 * torch.sin(t3), a2 + a3 * torch.cos(t3))
+                theta = safe_atan2(T14[..., 1, 0], T14[..., 0, 0])
                 t4 = theta - t2 - t3
                 q = torch.stack([_wrap(t1), _wrap(t2), t3, _wrap(t4), t5, _wrap(t6)], -1)
                 sols.append(q)
                 valid.append(ok1 & ok5 & ok3)
-    del d1, d5
     return torch.stack(sols, -2), torch.stack(valid, -1)
 
 

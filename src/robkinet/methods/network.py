@@ -45,19 +45,29 @@ class NetworkSampler(Sampler):
         feats = self.scenario.features(data["targets"])
         n = len(feats)
         perm = torch.randperm(n, generator=generator).to(self.device)
-        total, steps = torch.zeros((), device=self.device), 0
+        total, steps, skipped, seen = torch.zeros((), device=self.device), 0, 0, 0
+        params = list(self.net.parameters())
         for i in range(0, n, cfg.batch_size):
             idx = perm[i : i + cfg.batch_size]
             loss = self.batch_loss(self.net(feats[idx]), {k: v[idx] for k, v in data.items()})
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
+            # a non-finite loss or gradient (a kinematic singularity hit exactly) would poison
+            # the weights: such a step is skipped and counted, never applied
+            norm = torch.nn.utils.clip_grad_norm_(params, float("inf"))
+            if not bool(torch.isfinite(norm) & torch.isfinite(loss)):
+                skipped += 1
+                self.scheduler.step()
+                continue
             if on_step is not None:
                 on_step(self.net)
             self.optimizer.step()
             self.scheduler.step()
             total += loss.detach() * len(idx)
+            seen += len(idx)
             steps += 1
-        return {"loss": float(total) / n, "steps": steps, "samples": n}
+        return {"loss": float(total) / max(1, seen), "steps": steps, "samples": seen,
+                "skipped_steps": skipped}
 
     def state_dict(self):
         return {"net": self.net.state_dict(), "optimizer": self.optimizer.state_dict(),
