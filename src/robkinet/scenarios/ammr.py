@@ -79,24 +79,27 @@ class AmmrScenario(Scenario):
     def best_branch(self, base: torch.Tensor, targets: torch.Tensor):
         """From bases ``(n, 3)``: the best clamped IK branch for each target.
 
-        Returns ``(q_arm (n, 6), position error (n,), rotation error (n,), exact (n,) bool)``;
-        ``exact`` says the branch exists without clamping.
+        Returns ``(q_arm (n, 6), position error (n,), rotation error (n,), in_limits (n,) bool)``:
+        the branch with the least pose error (position + ``ROT_WEIGHT`` · rotation) among those
+        inside the arm's joint limits, its errors measured by FK — so a clamped branch that still
+        lands within tolerance is a real answer, and one that does not is out of reach.
         """
         T_local = invert(self.robot.mount_pose(base)) @ targets
-        Q, valid = ur_ik_clamped(self.arm, T_local)
+        Q, _ = ur_ik_clamped(self.arm, T_local)
         pos, rot = pose_error(self.arm._forward(Q), T_local.unsqueeze(-3))
         lo, hi = self.arm.limits_like(Q)
         inside = ((Q >= lo) & (Q <= hi)).all(-1)
-        cost = pos + ROT_WEIGHT * rot + 10.0 * (~(valid & inside)).to(pos.dtype) * pos.detach()
-        k = cost.argmin(-1, keepdim=True)
+        cost = pos + ROT_WEIGHT * rot
+        k = torch.where(inside, cost.detach(), torch.full_like(cost, float("inf"))).argmin(
+            -1, keepdim=True)
         take = lambda x: x.gather(-1, k).squeeze(-1)  # noqa: E731
         q = Q.gather(-2, k.unsqueeze(-1).expand(*k.shape, 6)).squeeze(-2)
-        return q, take(pos), take(rot), take(valid & inside)
+        return q, take(pos), take(rot), take(inside)
 
     def _sample_labelled(self, n, generator):
         """Bolts, each with a base (and arm branch) that reaches it, found by rejection: bases
         drawn at 0.3–1.2 m from the bolt with any yaw, kept when at least ``BASE_SLACK`` clear of
-        the keep-out zone and the workcell's edge and with an exact IK branch."""
+        the keep-out zone and the workcell's edge and with an IK branch that reaches the bolt."""
         T = self.ws.sample_bolts(n, generator)
         base = torch.zeros(n, 3, dtype=torch.float64)
         arm = torch.zeros(n, 6, dtype=torch.float64)
@@ -107,8 +110,8 @@ class AmmrScenario(Scenario):
             rho, bearing = 0.3 + 0.9 * u[:, 0], 2 * math.pi * u[:, 1]
             xy = T[todo, :2, 3] + rho[:, None] * torch.stack([bearing.cos(), bearing.sin()], -1)
             cand = torch.cat([(2 * u[:, 2:] - 1) * math.pi, xy], -1)
-            q, pos, rot, exact = self.best_branch(cand, T[todo])
-            good = (exact & (self.ws.base_violation(xy, BASE_SLACK) == 0)
+            q, pos, rot, inside = self.best_branch(cand, T[todo])
+            good = (inside & (self.ws.base_violation(xy, BASE_SLACK) == 0)
                     & (pos <= self.position_tolerance)
                     & (rot <= self.rotation_tolerance))
             base[todo[good]], arm[todo[good]] = cand[good], q[good]
@@ -140,11 +143,11 @@ class AmmrDC(AmmrScenario):
         return pos + ROT_WEIGHT * rot + self.ws.base_violation(configs[..., 1:3], BASE_SLACK)
 
     def _check(self, configs, targets):
-        _, pos, rot, exact = self.best_branch(configs, targets)
+        _, pos, rot, arm_inside = self.best_branch(configs, targets)
         lo, hi = self.limits_like(configs)
-        in_limits = ((configs >= lo) & (configs <= hi)).all(-1) & self.ws.base_ok(configs[..., 1:3])
-        ok = (in_limits & exact & (pos <= self.position_tolerance)
-              & (rot <= self.rotation_tolerance))
+        in_limits = (((configs >= lo) & (configs <= hi)).all(-1) & arm_inside
+                     & self.ws.base_ok(configs[..., 1:3]))
+        ok = in_limits & (pos <= self.position_tolerance) & (rot <= self.rotation_tolerance)
         return CheckResult(ok, pos, rot, in_limits, self.position_tolerance,
                            self.rotation_tolerance)
 
