@@ -47,7 +47,7 @@ def test_unreachable_target_exits_1_with_reason(capsys):
 
 
 @pytest.mark.parametrize("argv, match", [
-    (["sample", "--pretrained", "planar9", "--target", "0", "0"], "valid: planar2"),
+    (["sample", "--pretrained", "planar9", "--target", "0", "0"], "unknown pretrained sampler"),
     (["sample", "--pretrained", "planar2", "--target", "0.1"], "expected X Y"),
     (["sample", "--pretrained", "planar2", "--target", "nan", "0.1"], "finite"),
     (["train", "--scenario", "nope", "--out", "/tmp/robkinet-never"], "unknown scenario 'nope'"),
@@ -82,3 +82,10 @@ def test_demo_writes_report(tmp_path, capsys):
 def test_cuda_without_gpu_is_a_clear_error(capsys):
     one_line_error(capsys, ["sample", "--pretrained", "planar2", "--device", "cuda",
                             "--target", "0.3", "0.2"], "CUDA is not available")
+
+
+def test_sample_pretrained_ammr_dc_prints_the_arm(capsys):
+    code = main(["sample", "--pretrained", "ammr-dc", "--target", "0.2", "0.1", "0.8", "0.3"])
+    out = capsys.readouterr().out
+    assert code == 0 and "configuration: psi" in out and "arm (best IK branch): q1" in out
+    assert "rotation error" in out
