@@ -1,0 +1,34 @@
+import json
+
+import pytest
+
+import robkinet as rk
+from robkinet.cli import HELD_OUT_SEED
+from robkinet.pretrained import PRETRAINED_NAMES, pretrained_dir
+
+
+def test_planar2_shipped_sampler_is_accurate():
+    s = rk.pretrained("planar2")
+    T = s.scenario.sample_targets(2000, seed=HELD_OUT_SEED)
+    configs, ok = s.sample(T)
+    assert configs.shape == (2000, 2) and float(ok.float().mean()) >= 0.995
+
+
+@pytest.mark.parametrize("name", PRETRAINED_NAMES)
+def test_shipped_runs_record_how_they_were_made(name):
+    info = json.loads((pretrained_dir(name) / "config.json").read_text())
+    assert info["command"].startswith("robkinet train") and f"--seed {info['seed']}" in info["command"]
+    assert info["config"]["scenario"] == name and len(info["git_commit"]) >= 40
+
+
+def test_ammr_dc_shipped_sampler_answers_bases():
+    s = rk.pretrained("ammr-dc")
+    T = s.scenario.sample_targets(300, seed=HELD_OUT_SEED)
+    configs, ok = s.sample(T)
+    assert configs.shape == (300, 3) and float(ok.float().mean()) >= 0.95
+    assert bool(s.scenario.ws.base_ok(configs[ok, 1:3]).all())
+
+
+def test_unknown_pretrained_lists_the_shipped_ones():
+    with pytest.raises(rk.UnknownNameError, match="valid: " + ", ".join(PRETRAINED_NAMES)):
+        rk.pretrained("nope")
