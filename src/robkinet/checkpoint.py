@@ -31,8 +31,9 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
+        # rename is atomic: a killed process leaves the old file or the new one. No fsync: it
+        # guards only against power loss and made DDPG's per-epoch checkpoint (the replay
+        # buffer, ~10 MB) take seconds of I/O wait per epoch on this machine.
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
