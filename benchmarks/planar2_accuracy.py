@@ -69,7 +69,7 @@ def main() -> None:
         mean = sum(reached) / len(reached)
         secs = sum(r["seconds_to_98_drp"] for r in rows) / len(rows)
         print(f"  mean: {mean:.2f} epochs (paper {PAPER_EPOCHS}), {secs:.2f} s on "
-              f"{torch.get_num_threads()} threads")
+              f"{torch.get_num_threads()} CPU thread(s)")
     else:
         print(f"  not reached within {args.epochs} epochs by every seed: {reached}")
 
