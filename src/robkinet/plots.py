@@ -78,11 +78,7 @@ def plot_planar_solutions(scenario, targets: torch.Tensor, configs: torch.Tensor
         if k >= n:
             ax.axis("off")
             continue
-        phi = torch.cumsum(configs[k], 0)
-        joints = torch.cat([torch.zeros(1, 2, dtype=configs.dtype),
-                            torch.cumsum(torch.stack([lengths * torch.cos(phi),
-                                                      lengths * torch.sin(phi)], -1), 0)])
-        j = joints.detach().cpu().numpy()
+        j = _arm_points(scenario, configs[k].detach())
         reach = float(lengths.sum())
         ax.add_patch(plt.Circle((0, 0), reach, fill=False, ls=":", color="grey"))
         ax.plot(j[:, 0], j[:, 1], "-o", lw=3, color="tab:blue", ms=5)
