@@ -1,4 +1,4 @@
-"""Command line: ``robkinet train | evaluate | sample | reproduce | demo`` (each with ``--help``).
+"""Command line: ``robkinet train | evaluate | sample | reproduce | demo | export`` (each with ``--help``).
 
 Errors a user can cause are printed as one line (``robkinet: error: …``) with exit status 2.
 """
@@ -146,6 +146,14 @@ def cmd_demo(args) -> int:
     return 0
 
 
+def cmd_export(args) -> int:
+    from .export import export_run
+
+    path = export_run(args.run_dir, args.format, args.out)
+    print(f"wrote {path} (targets (n, 4, 4) float32 -> configs (n, out_dim))")
+    return 0
+
+
 # -- parser ----------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="robkinet", description=(
@@ -207,6 +215,16 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--epochs", type=int, default=None, help="override the demo's epochs")
     d.add_argument("--no-progress", action="store_true", help="no progress bar")
     d.set_defaults(fn=cmd_demo)
+
+    x = sub.add_parser("export", help="write a trained network as ONNX or TorchScript",
+                       description="Export the network of a run directory, with the scenario's "
+                       "feature encoding inside the graph: input targets (n, 4, 4) float32, output "
+                       "configs (n, out_dim). The exact check, refinement and (ammr-dc) the arm's "
+                       "closed-form IK stay outside.")
+    x.add_argument("run_dir", help="run directory written by `robkinet train`")
+    x.add_argument("--format", required=True, choices=["onnx", "torchscript"], help="file format")
+    x.add_argument("--out", help="output file [RUN_DIR/model.onnx or RUN_DIR/model.torchscript.pt]")
+    x.set_defaults(fn=cmd_export)
     return p
 
 
