@@ -99,3 +99,37 @@ def test_non_finite_steps_are_skipped_not_applied():
     stats = s.train_epoch(s.training_data(0), torch.Generator().manual_seed(0))
     assert stats["skipped_steps"] == 8 and stats["steps"] == 8
     assert all(torch.isfinite(p).all() for p in s.net.parameters())
+
+
+def test_two_heads_learn_both_elbows_and_sample_returns_them_best_first():
+    scn = rk.scenario("planar2")
+    cfg = TINY.replace(heads=2, epochs=4)
+    s = rk.make_sampler("robkinet")
+    h = s.fit(scn, cfg, progress=False)
+    assert h[-1]["loss"] < 0.5 * h[1]["loss"]
+    T = scn.sample_targets(400, seed=5)
+    both, ok = s.sample(T, n=2)
+    assert both.shape == (400, 2, 2) and ok.shape == (400, 2)
+    # best first: a passing answer never follows a failing one, and n=1's answer is the first
+    assert not (ok[:, 1] & ~ok[:, 0]).any()
+    single, ok1 = s.sample(T)
+    assert torch.equal(single, both[:, 0]) and torch.equal(ok1, ok[:, 0])
+    assert torch.equal(scn.check(both[:, 1], T).ok, ok[:, 1])
+    # the heads start on opposite elbows and stay there: opposite signs of θ2
+    opposite = (both[:, 0, 1] * both[:, 1, 1] < 0).float().mean()
+    assert opposite > 0.9, float(opposite)
+
+
+def test_alternatives_beyond_what_a_sampler_has_are_a_clear_error():
+    scn = rk.scenario("planar2")
+    T = scn.sample_targets(8, seed=2)
+    with pytest.raises(rk.InvalidInputError, match="head"):
+        rk.make_sampler("robkinet").setup(scn, TINY.replace(heads=2)).sample(T, n=3)
+    rs = rk.make_sampler("rs").setup(scn, TINY)
+    configs, ok = rs.sample(T, n=5)
+    assert configs.shape == (8, 5, 2) and ok.shape == (8, 5)
+    assert (configs[:, 0] != configs[:, 1]).any()  # independent proposals
+    with pytest.raises(rk.InvalidInputError, match="attempts"):
+        rs.sample(T, n=2, attempts=3)
+    with pytest.raises(rk.InvalidInputError, match="heads"):
+        rk.make_sampler("ddpg").setup(scn, TINY.replace(heads=2))

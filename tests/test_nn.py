@@ -3,6 +3,7 @@ import math
 import pytest
 import torch
 
+from robkinet.errors import InvalidInputError
 from robkinet.nn import BOUNDS, BoundedHead, ConfigNet
 
 LO = torch.tensor([-math.pi, -2.0])
@@ -52,6 +53,18 @@ def test_clamp_bound_passes_gradient_at_the_limit():
 def test_start_at_home_answers_home_everywhere_for_bounded_outputs():
     net = ConfigNet(3, LO, HI, (True, False), (32, 32), home=torch.tensor([0.0, 0.5]),
                     home_scale=0.0)
-    q = net(torch.randn(64, 3))
+    q = net(torch.randn(64, 3))[:, 0]
     assert torch.allclose(q[:, 1], torch.full((64,), 0.5), atol=1e-5)
     assert float(q[:, 0].detach().std()) > 0  # the periodic output keeps its random start
+
+
+def test_each_head_starts_at_its_own_home():
+    homes = torch.tensor([[0.0, 0.5], [0.0, -1.5], [0.0, 0.8]])
+    net = ConfigNet(3, LO, HI, (True, False), (32, 32), home=homes, home_scale=0.0, heads=3)
+    q = net(torch.randn(16, 3))
+    assert q.shape == (16, 3, 2)
+    assert torch.allclose(q[..., 1], homes[:, 1].expand(16, 3), atol=1e-5)
+    with pytest.raises(InvalidInputError, match="home"):
+        ConfigNet(3, LO, HI, (True, False), (8,), home=homes[:2], heads=3)
+    with pytest.raises(InvalidInputError, match="heads"):
+        ConfigNet(3, LO, HI, (True, False), (8,), heads=0)

@@ -34,6 +34,9 @@ class TrainConfig:
     activation: str = _f("silu", "hidden activation: relu | tanh | silu | gelu")
     bound: str = _f("clamp", "how bounded outputs reach their limits: sin | tanh | clamp")
     start_at_home: bool = _f(True, "untrained network answers the scenario's home configuration")
+    heads: int = _f(1, "network output heads per target (robkinet, ann): trained winner-takes-all, "
+                    "each starting at its own home; sample() answers with the best, sample(n=K) "
+                    "with K of them")
     loss: str = _f("tail", "task loss: distance | squared | huber | tail (see methods.robkinet.task_loss)")
     n_train: int = _f(30_000, "training targets")
     redraw_targets: bool = _f(False, "draw new training targets every epoch instead of a fixed set")
@@ -46,7 +49,7 @@ class TrainConfig:
     threads: int = _f(0, "torch CPU threads (0 = torch's default)")
 
     def __post_init__(self):
-        for name in ("epochs", "batch_size", "n_train", "n_eval"):
+        for name in ("epochs", "batch_size", "n_train", "n_eval", "heads"):
             if getattr(self, name) <= 0:
                 raise InvalidInputError(f"{name}: expected a positive integer, got {getattr(self, name)}")
         if not self.lr > 0:

@@ -63,6 +63,7 @@ class BoundedHead(nn.Module):
                                         f"[{float(lower[i]):.4f}, {float(upper[i]):.4f}] do not "
                                         "span [-pi, pi]")
         self.raw_dim = sum(2 if p else 1 for p in self.periodic)
+        self.out_dim = len(self.periodic)
 
     def forward(self, raw: torch.Tensor) -> torch.Tensor:
         squash = {"sin": torch.sin, "tanh": torch.tanh, "clamp": _identity}[self.bound]
@@ -109,20 +110,29 @@ def _identity(x: torch.Tensor) -> torch.Tensor:
 
 
 class ConfigNet(nn.Module):
-    """features ``(n, feature_dim)`` → configurations ``(n, out_dim)`` inside the limits."""
+    """features ``(n, feature_dim)`` → configurations ``(n, heads, out_dim)`` inside the limits.
+
+    ``heads`` > 1 gives several answers per target from one shared body (the last layer holds
+    ``heads`` blocks of raw outputs), each head starting at its own home, so heads can settle
+    in different solution branches.
+    """
 
     def __init__(self, feature_dim: int, lower, upper, periodic, hidden: tuple[int, ...],
                  activation: str = "silu", bound: str = "clamp", home=None,
-                 home_scale: float = 0.1):
+                 home_scale: float = 0.1, heads: int = 1):
         super().__init__()
+        if int(heads) < 1:
+            raise InvalidInputError(f"heads: expected >= 1, got {heads}")
+        self.heads = int(heads)
         self.head = BoundedHead(lower, upper, periodic, bound)
-        self.body = mlp(feature_dim, hidden, self.head.raw_dim, activation)
+        self.body = mlp(feature_dim, hidden, self.heads * self.head.raw_dim, activation)
         if home is not None:
             self.start_at(home, home_scale)
 
     @torch.no_grad()
     def start_at(self, home, scale: float = 0.1) -> None:
-        """Make the untrained network answer ≈ ``home (out_dim,)`` for every input.
+        """Make the untrained network answer ≈ ``home`` for every input: ``(out_dim,)`` for
+        every head, or ``(heads, out_dim)``, one per head.
 
         For the bounded (non-periodic) outputs the last layer's bias becomes ``home``'s raw
         vector and its weights shrink by ``scale``; periodic outputs keep their random start
@@ -132,13 +142,21 @@ class ConfigNet(nn.Module):
         (e.g. one elbow of a planar arm) instead of splitting along a seam, which a random
         start — answers scattered around a singular configuration — tends to do.
         """
-        last = self.body[-1]
+        home = torch.as_tensor(home, dtype=torch.float64)
+        home = home.expand(self.heads, -1) if home.dim() == 1 else home
+        if home.shape != (self.heads, self.head.out_dim):
+            raise InvalidInputError(f"home: expected ({self.heads}, {self.head.out_dim}) or "
+                                    f"({self.head.out_dim},), got {tuple(home.shape)}")
+        last, r = self.body[-1], self.head.raw_dim
         rows = [j for j, p in enumerate(self._raw_periodic()) if not p]
-        last.weight[rows] *= scale
-        last.bias[rows] = self.head.raw_of(home).to(last.bias)[rows]
+        for k in range(self.heads):
+            idx = [k * r + j for j in rows]
+            last.weight[idx] *= scale
+            last.bias[idx] = self.head.raw_of(home[k]).to(last.bias)[rows]
 
     def _raw_periodic(self) -> list[bool]:
         return [p for p in self.head.periodic for _ in range(2 if p else 1)]
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
-        return self.head(self.body(features))
+        raw = self.body(features)
+        return self.head(raw.unflatten(-1, (self.heads, self.head.raw_dim)))

@@ -91,21 +91,56 @@ class Sampler:
         """One configuration per target: ``targets (n, 4, 4)`` → ``(n, out_dim)`` (validated input)."""
         raise NotImplementedError
 
-    def sample(self, targets, attempts: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
-        """``targets (n, 4, 4)`` → ``(configs (n, out_dim), ok (n,) bool)``.
+    def propose_many(self, targets: torch.Tensor, n: int) -> torch.Tensor:
+        """``n`` configurations per target: ``(n_targets, n, out_dim)`` (validated input).
+
+        A stochastic sampler proposes ``n`` times; a deterministic one has a single answer."""
+        if not self.stochastic and n != 1:
+            raise InvalidInputError(f"{self.name}: this sampler gives one answer per target; "
+                                    f"n must be 1, got {n}")
+        return torch.stack([self.propose(targets) for _ in range(n)], dim=1)
+
+    def rank(self, candidates: torch.Tensor, targets: torch.Tensor
+             ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Order ``candidates (n, k, out_dim)`` for ``targets (n, 4, 4)`` best first: those
+        passing the exact check first, then by the scenario's loss. Returns
+        ``(order (n, k) indices, ok (n, k) bool in that order)``."""
+        n, k, d = candidates.shape
+        flat_t = targets.repeat_interleave(k, dim=0)
+        flat_c = candidates.reshape(n * k, d)
+        ok = self.scenario.check(flat_c, flat_t).ok.view(n, k)
+        score = torch.nan_to_num(self.scenario.loss(flat_c, flat_t).view(n, k).double(),
+                                 nan=float("inf"))
+        order = torch.where(ok, score, score + 1e6).argsort(dim=1, stable=True)
+        return order, ok.gather(1, order)
+
+    def sample(self, targets, attempts: int = 1, n: int | None = None
+               ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``targets (n_targets, 4, 4)`` → ``(configs (n_targets, out_dim), ok (n_targets,) bool)``.
 
         A stochastic sampler re-proposes for the targets that fail the exact check, up to
         ``attempts`` proposals per target; a deterministic one answers once.
+
+        With ``n`` = K it returns K alternatives per target, best first:
+        ``(configs (n_targets, K, out_dim), ok (n_targets, K))`` — the heads of a multi-head
+        network (``heads`` >= K), or K independent proposals of a stochastic sampler.
         """
         if self.scenario is None:
             raise InvalidInputError(f"{self.name}: call setup() or fit() before sample()")
         if int(attempts) < 1:
             raise InvalidInputError(f"attempts: expected >= 1, got {attempts}")
+        if n is not None and (int(n) < 1 or int(attempts) != 1):
+            raise InvalidInputError(f"n: expected >= 1 with attempts = 1, got n={n}, "
+                                    f"attempts={attempts}")
         targets = check_poses(targets)
         if targets.dim() != 3:
             raise InvalidInputError(f"targets: expected shape (n, 4, 4), got {tuple(targets.shape)}")
         targets = targets.to(device=self.device, dtype=torch.get_default_dtype())
         with torch.no_grad():
+            if n is not None:
+                cand = self.propose_many(targets, int(n))
+                order, ok = self.rank(cand, targets)
+                return cand.gather(1, order[..., None].expand_as(cand)), ok
             configs = self.propose(targets)
             ok = self.scenario.check(configs, targets).ok
             for _ in range(int(attempts) - 1 if self.stochastic else 0):

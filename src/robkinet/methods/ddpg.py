@@ -19,7 +19,7 @@ import math
 import numpy as np
 import torch
 
-from ..errors import RobkinetError
+from ..errors import InvalidInputError, RobkinetError
 from .base import Sampler
 
 __all__ = ["DDPGSampler", "make_env", "INITIAL_TRANSITIONS", "TRANSITIONS_PER_EPOCH"]
@@ -88,6 +88,9 @@ class DDPGSampler(Sampler):
     name = "ddpg"
 
     def _build(self):
+        if self.config.heads != 1:
+            raise InvalidInputError(f"ddpg: heads must be 1 (its actor has one output), "
+                                    f"got {self.config.heads}")
         self.model = None  # created with the training targets in the first training_data call
 
     def _make_model(self, targets: torch.Tensor, fill: bool = True):

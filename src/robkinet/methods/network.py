@@ -6,10 +6,15 @@ import math
 
 import torch
 
+from ..errors import InvalidInputError
 from ..nn import ConfigNet
 from .base import Sampler
 
-__all__ = ["NetworkSampler", "lr_schedule"]
+__all__ = ["NetworkSampler", "lr_schedule", "WTA_SHARE"]
+
+#: with several heads, the share of each target's loss spread evenly over all heads (the rest
+#: goes to its best head): winner-takes-all that keeps losing heads learning
+WTA_SHARE = 0.05
 
 
 class NetworkSampler(Sampler):
@@ -23,20 +28,45 @@ class NetworkSampler(Sampler):
         scn, cfg = self.scenario, self.config
         self.net = ConfigNet(scn.feature_dim, scn.lower, scn.upper, scn.periodic, cfg.hidden,
                              cfg.activation, cfg.bound,
-                             home=scn.home if cfg.start_at_home else None).to(self.device)
+                             home=scn.homes(cfg.heads) if cfg.start_at_home else None,
+                             heads=cfg.heads).to(self.device)
         self.optimizer = torch.optim.AdamW(self.net.parameters(), lr=cfg.lr,
                                            weight_decay=cfg.weight_decay)
         steps_per_epoch = math.ceil(cfg.n_train / cfg.batch_size)
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(
             self.optimizer, lr_lambda=lr_schedule(cfg, steps_per_epoch))
 
-    def propose(self, targets):
+    def propose_many(self, targets, n):
+        if n > self.net.heads:
+            raise InvalidInputError(f"{self.name}: n={n} answers asked of a network with "
+                                    f"{self.net.heads} head(s); train with --heads >= {n}")
         self.net.eval()
         return self.net(self.scenario.features(targets))
 
+    def propose(self, targets):
+        cand = self.propose_many(targets, 1)
+        if cand.shape[1] == 1:
+            return cand[:, 0]
+        best = self.rank(cand, targets)[0][:, :1]
+        return cand.gather(1, best[..., None].expand(-1, 1, cand.shape[-1]))[:, 0]
+
     def batch_loss(self, configs: torch.Tensor, batch: dict[str, torch.Tensor]) -> torch.Tensor:
-        """Scalar loss of the network's ``configs (b, out_dim)`` on one minibatch ``batch``."""
+        """Scalar loss of the network's ``configs (b, heads, out_dim)`` on one minibatch: the
+        per-pair errors of every head, combined winner-takes-all (:data:`WTA_SHARE`), reduced."""
+        b, k = configs.shape[:2]
+        flat = {key: v.repeat_interleave(k, dim=0) for key, v in batch.items()}
+        err = self.pair_errors(configs.flatten(0, 1), flat).view(b, k)
+        err = err[:, 0] if k == 1 else ((1 - WTA_SHARE) * err.min(dim=1).values
+                                        + WTA_SHARE * err.mean(dim=1))
+        return self.reduce(err)
+
+    def pair_errors(self, configs: torch.Tensor, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Per-pair errors ``(b,)`` of ``configs (b, out_dim)`` on a minibatch ``batch``."""
         raise NotImplementedError
+
+    def reduce(self, err: torch.Tensor) -> torch.Tensor:
+        """Per-target errors ``(b,)`` → the scalar training loss (default: the mean)."""
+        return err.mean()
 
     def train_epoch(self, data, generator, on_step=None):
         cfg = self.config

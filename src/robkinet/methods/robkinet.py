@@ -30,7 +30,8 @@ class RobKiNet(NetworkSampler):
 
     name = "robkinet"
 
-    def batch_loss(self, configs, batch):
-        scn = self.scenario
-        return task_loss(scn.loss(configs, batch["targets"]), self.config.loss,
-                         scn.position_tolerance)
+    def pair_errors(self, configs, batch):
+        return self.scenario.loss(configs, batch["targets"])
+
+    def reduce(self, err):
+        return task_loss(err, self.config.loss, self.scenario.position_tolerance)

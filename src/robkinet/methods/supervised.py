@@ -19,6 +19,6 @@ class SupervisedANN(NetworkSampler):
         targets, configs = self.scenario.sample_labelled(self.config.n_train, seed=seed)
         return {"targets": targets, "configs": configs}
 
-    def batch_loss(self, configs, batch):
+    def pair_errors(self, configs, batch):
         embed = self.net.head.embed
-        return ((embed(configs) - embed(batch["configs"])) ** 2).sum(-1).mean()
+        return ((embed(configs) - embed(batch["configs"])) ** 2).sum(-1)

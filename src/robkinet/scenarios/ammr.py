@@ -53,6 +53,19 @@ class AmmrScenario(Scenario):
         super().__init__(ammr, output_names, lower, upper, periodic, home=home)
         self.arm = ammr.arm
 
+    def homes(self, k):
+        """Heads start with their bases spread around the pack — head 0 at :data:`HOME_BASE`,
+        then every ``360°/k`` along an ellipse 0.8 m outside the footprint — facing the pack's
+        centre line the way the home base does; the arm keeps the home joints."""
+        ws, h = self.ws, self.home.expand(int(k), -1).clone()
+        a, b = ws.pack_size[0] / 2 + 0.8, ws.pack_size[1] / 2 + 0.8
+        for i in range(int(k)):
+            t = HOME_BASE[0] + 2 * math.pi * i / int(k)
+            h[i, :3] = torch.tensor([math.remainder(t, 2 * math.pi),
+                                     ws.pack_center[0] + a * math.cos(t),
+                                     ws.pack_center[1] + b * math.sin(t)])
+        return h
+
     # targets ------------------------------------------------------------------
     def _features(self, targets):
         ws = self.ws

@@ -101,6 +101,11 @@ class Scenario:
         """Dimension of :meth:`features` (the network's input)."""
         return int(self._features(torch.eye(4, dtype=torch.float64)[None]).shape[-1])
 
+    def homes(self, k: int) -> torch.Tensor:
+        """``k`` start configurations ``(k, out_dim)`` for a ``k``-head network, spread over the
+        solution branches where the scenario knows them (default: :attr:`home` repeated)."""
+        return self.home.expand(int(k), -1).clone()
+
     # -- targets ---------------------------------------------------------------
     def sample_targets(self, n: int, seed: int = 0, dtype: torch.dtype | None = None,
                        device: torch.device | str | None = None) -> torch.Tensor:

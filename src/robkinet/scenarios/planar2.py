@@ -40,6 +40,11 @@ class Planar2(Scenario):
                          home=(0.0, math.pi / 2))
         self.reach = arm.reach
 
+    def homes(self, k):
+        """Heads alternate between the two elbows (θ2 = ±90°); θ1 is left to the network."""
+        return torch.tensor([[0.0, math.pi / 2 * (1 if i % 2 == 0 else -1)] for i in range(int(k))],
+                            dtype=torch.float64)
+
     def _sample_labelled(self, n, generator):
         u = torch.rand(n, 2, generator=generator, dtype=torch.float64)
         q = self.lower + (self.upper - self.lower) * u
