@@ -7,7 +7,7 @@ budget is equal; the training caps below are at least RobKiNet's for every basel
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from ..errors import lookup
 
@@ -30,6 +30,12 @@ class Budget:
     #: epochs per tuning trial
     tune_epochs: int
     attempts: int = 300
+    #: per-scenario caps replacing ``epochs`` (the same for every method of that scenario)
+    scenario_epochs: dict[str, dict[str, int]] = field(default_factory=dict)
+
+    def caps(self, scenario: str) -> dict[str, int]:
+        """Training epochs per method for ``scenario``."""
+        return self.scenario_epochs.get(scenario, self.epochs)
 
 
 BUDGETS = {
@@ -38,7 +44,11 @@ BUDGETS = {
                     batch_sizes=(128, 256), tune_epochs=1),
     "full": Budget("full", epochs={"ann": 300, "ddpg": 500, "robkinet": 300}, n_train=30_000,
                    n_eval=2000, n_test=2000, hidden=(256, 256, 256), lrs=(3e-4, 1e-3, 3e-3),
-                   batch_sizes=(128, 256, 512), tune_epochs=10),
+                   batch_sizes=(128, 256, 512), tune_epochs=10,
+                   # the AMMR scenarios cost 3-10x more per epoch; on a 2-core machine every
+                   # method is capped at 150 epochs there (paper: DDPG needed 6,005 / 29,122)
+                   scenario_epochs={s: {"ann": 150, "ddpg": 150, "robkinet": 150}
+                                    for s in ("ammr-dc", "ammr-wbc")}),
 }
 
 

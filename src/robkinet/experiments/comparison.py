@@ -41,7 +41,7 @@ PAPER = {
 
 
 def base_config(scn_name: str, method: str, b: Budget) -> TrainConfig:
-    return TrainConfig(scenario=scn_name, method=method, epochs=b.epochs.get(method, 1),
+    return TrainConfig(scenario=scn_name, method=method, epochs=b.caps(scn_name).get(method, 1),
                        n_train=b.n_train, n_eval=b.n_eval, hidden=b.hidden)
 
 
@@ -109,7 +109,7 @@ def table1(scn_name: str, seeds: int, b: Budget, out: Path, progress: bool = Tru
 
         rows.append({
             "scenario": scn_name, "method": method, "budget": b.name,
-            "epochs_cap": b.epochs[method],
+            "epochs_cap": b.caps(scn_name)[method],
             "epochs_to_98_drp": {"mean": mean("epochs_to_98_drp"), "per_seed": e},
             "steps_to_98_drp": mean("steps_to_98_drp"),
             "samples_to_98_drp": mean("samples_to_98_drp"),
