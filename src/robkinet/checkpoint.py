@@ -17,7 +17,8 @@ import torch
 
 from .errors import CheckpointError
 
-__all__ = ["atomic_write_bytes", "atomic_write_json", "save_checkpoint", "load_checkpoint"]
+__all__ = ["atomic_write_bytes", "atomic_write_json", "save_checkpoint", "load_checkpoint",
+           "remove_stale_temporaries"]
 
 _MAGIC = b"RKCKPT1\n"
 
@@ -38,6 +39,16 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def remove_stale_temporaries(directory: str | Path) -> list[Path]:
+    """Delete the temporary files that :func:`atomic_write_bytes` leaves in ``directory`` when its
+    process is killed mid-write (never the files they were meant to replace); returns them.
+    Call it only when no other process writes there (e.g. on resume)."""
+    stale = [p for p in Path(directory).glob(".*.tmp") if p.is_file()]
+    for p in stale:
+        p.unlink(missing_ok=True)
+    return stale
 
 
 def atomic_write_json(path: str | Path, obj) -> None:

@@ -228,6 +228,11 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _out_of_memory(exc: BaseException) -> bool:
+    msg = str(exc).lower()
+    return isinstance(exc, MemoryError) or "out of memory" in msg or "can't allocate memory" in msg
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -235,6 +240,16 @@ def main(argv: list[str] | None = None) -> int:
         return args.fn(args)
     except RobkinetError as exc:
         print(f"robkinet: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # the file system refused: permissions, a full disk, a file for a dir
+        print(f"robkinet: error: {exc.strerror or exc}: {exc.filename or ''}".rstrip(": "),
+              file=sys.stderr)
+        return 2
+    except (MemoryError, RuntimeError) as exc:
+        if not _out_of_memory(exc):
+            raise
+        print("robkinet: error: out of memory; use fewer targets (--n, --n-train, --n-eval) or a "
+              "smaller --batch-size", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("robkinet: interrupted; a run directory keeps its last complete epoch "

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
+import numbers
+import operator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -49,6 +52,23 @@ class TrainConfig:
     threads: int = _f(0, "torch CPU threads (0 = torch's default)")
 
     def __post_init__(self):
+        self._check_types()
+        for name in ("seed", "eval_seed"):  # numpy (DDPG's stable-baselines3) takes 32-bit seeds
+            if not 0 <= getattr(self, name) < 2**32:
+                raise InvalidInputError(f"{name}: expected an integer in [0, 2**32), got "
+                                        f"{getattr(self, name)}")
+        for name in ("warmup_epochs", "grad_pca", "threads", "lr_min", "weight_decay", "ddpg_noise"):
+            if getattr(self, name) < 0:
+                raise InvalidInputError(f"{name}: expected >= 0, got {getattr(self, name)}")
+        if not 0 < self.ddpg_tau <= 1:
+            raise InvalidInputError(f"ddpg_tau: expected in (0, 1], got {self.ddpg_tau}")
+        if any(h <= 0 for h in self.hidden):
+            raise InvalidInputError(f"hidden: expected positive layer widths, got {self.hidden}")
+        from .nn import ACTIVATIONS
+
+        if self.activation not in ACTIVATIONS:
+            raise InvalidInputError(f"activation: unknown value {self.activation!r}; valid: "
+                                    f"{', '.join(sorted(ACTIVATIONS))}")
         for name in ("epochs", "batch_size", "n_train", "n_eval", "heads"):
             if getattr(self, name) <= 0:
                 raise InvalidInputError(f"{name}: expected a positive integer, got {getattr(self, name)}")
@@ -60,7 +80,36 @@ class TrainConfig:
             if getattr(self, name) not in valid:
                 raise InvalidInputError(
                     f"{name}: unknown value {getattr(self, name)!r}; valid: {', '.join(valid)}")
-        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+
+    def _check_types(self) -> None:
+        """Each field holds its declared type (a config file is user input): int (not bool),
+        float (finite; ints accepted), str, bool, tuple of ints; normalised in place."""
+        for f in dataclasses.fields(self):
+            v, t = getattr(self, f.name), str(f.type)
+            want = {"int": "an integer", "float": "a finite number", "str": "a string",
+                    "bool": "true or false"}.get(t, "a list of integers")
+            try:
+                if t in ("int", "float") and isinstance(v, bool):
+                    raise TypeError
+                if t == "int":
+                    v = operator.index(v)
+                elif t == "float":
+                    v = float(v) if isinstance(v, numbers.Real) and math.isfinite(v) else None
+                elif t == "str":
+                    v = v if isinstance(v, str) else None
+                elif t == "bool":
+                    v = v if isinstance(v, bool) else None
+                elif t.startswith("tuple"):
+                    if isinstance(v, str | bytes) or any(isinstance(h, bool) for h in v):
+                        raise TypeError
+                    v = tuple(operator.index(h) for h in v)
+                else:
+                    continue
+            except TypeError:
+                v = None
+            if v is None:
+                raise InvalidInputError(f"{f.name}: expected {want}, got {getattr(self, f.name)!r}")
+            object.__setattr__(self, f.name, v)
 
     def replace(self, **changes) -> TrainConfig:
         """A copy with ``changes`` applied (validated)."""

@@ -8,6 +8,7 @@ commit, a checkpoint after every epoch (atomic) and ``metrics.json``.
 
 from __future__ import annotations
 
+import os
 import platform
 import subprocess
 import sys
@@ -18,11 +19,12 @@ import torch
 from tqdm.auto import tqdm
 
 from . import __version__
-from .checkpoint import atomic_write_json, load_checkpoint, save_checkpoint
+from .checkpoint import atomic_write_json, load_checkpoint, remove_stale_temporaries, save_checkpoint
 from .config import TrainConfig, load_config
 from .errors import CheckpointError, InvalidInputError, RunDirectoryError
 from .metrics import GradientRecorder, drp, epochs_to, error_percentiles
 from .scenarios import Scenario
+from .validation import check_poses
 
 __all__ = ["fit", "evaluate", "train_seed", "CHECKPOINT", "MODEL", "METRICS", "CONFIG",
            "load_run", "git_commit"]
@@ -36,7 +38,12 @@ def train_seed(seed: int, epoch: int | None = None) -> int:
 
 
 def evaluate(sampler, targets: torch.Tensor, attempts: int = 1) -> dict:
-    """Exact check of ``sampler`` on ``targets (n, 4, 4)``: accuracy, mean and percentile errors."""
+    """Exact check of ``sampler`` on ``targets (n, 4, 4)``, n >= 1: accuracy, mean and percentile
+    errors."""
+    targets = check_poses(targets)
+    if targets.dim() != 3 or len(targets) == 0:
+        raise InvalidInputError(f"targets: expected shape (n, 4, 4) with n >= 1, got "
+                                f"{tuple(targets.shape)}")
     configs, ok = sampler.sample(targets, attempts=attempts)
     res = sampler.scenario.check(configs, targets.to(configs))
     pe = res.position_error
@@ -90,14 +97,30 @@ def _prepare_dir(out_dir: Path | None, config: TrainConfig, resume: bool, overwr
         state = load_checkpoint(ckpt)
         saved = load_config(out_dir / CONFIG)
         if saved != config:
-            diff = [k for k, v in config.to_dict().items() if saved.to_dict()[k] != v]
             raise RunDirectoryError(f"{out_dir} was trained with a different config "
-                                    f"(differs in: {', '.join(diff)}); resume with its own config")
+                                    f"(differs in: {_differs(saved, config)}); resume with its own "
+                                    "config")
+        try:
+            own = TrainConfig.from_dict(state["config"]) if state.get("format") == "robkinet-train" else None
+        except (KeyError, TypeError, InvalidInputError):
+            own = None
+        if own is None:
+            raise CheckpointError(f"{ckpt} is not a training checkpoint of robkinet (no format or "
+                                  "config entry); nothing was loaded or overwritten")
+        if own != config:
+            raise CheckpointError(f"{ckpt} belongs to another run than {out_dir / CONFIG} (differs "
+                                  f"in: {_differs(own, config)}); nothing was loaded or overwritten")
+        remove_stale_temporaries(out_dir)  # left by a process killed mid-write
         return state
     if (ckpt.exists() or (out_dir / MODEL).exists()) and not overwrite:
         raise RunDirectoryError(f"{out_dir} already holds a run; pass --resume to continue it "
                                 "or choose another --out (nothing was overwritten)")
     return None
+
+
+def _differs(a: TrainConfig, b: TrainConfig) -> str:
+    da, db = a.to_dict(), b.to_dict()
+    return ", ".join(k for k in db if da.get(k) != db[k])
 
 
 def fit(sampler, scenario: Scenario, config: TrainConfig, *, out_dir: str | Path | None = None,
@@ -119,6 +142,13 @@ def fit(sampler, scenario: Scenario, config: TrainConfig, *, out_dir: str | Path
             (enough for "epochs to X % DRP" without paying for the rest of the schedule).
     """
     out = Path(out_dir) if out_dir is not None else None
+    if not isinstance(config, TrainConfig):
+        raise InvalidInputError(f"config: expected a TrainConfig, got {type(config).__name__}")
+    if out is not None and (config.scenario, config.method) != (scenario.name, sampler.name):
+        # a run directory must be loadable: load_run rebuilds what its config names
+        raise InvalidInputError(
+            f"config names scenario {config.scenario!r} and method {config.method!r}, but fit got "
+            f"{scenario.name!r} and {sampler.name!r}; set them to match")
     state = _prepare_dir(out, config, resume, overwrite)
     if config.threads:
         torch.set_num_threads(config.threads)
@@ -128,10 +158,15 @@ def fit(sampler, scenario: Scenario, config: TrainConfig, *, out_dir: str | Path
     fixed_train = None if config.redraw_targets else sampler.training_data(train_seed(config.seed))
 
     if state is not None:
-        sampler.load_state_dict(state["sampler"])
-        shuffle.set_state(state["rng"]["shuffle"])
-        torch.set_rng_state(state["rng"]["torch"])
-        history = list(state["history"])
+        try:
+            sampler.load_state_dict(state["sampler"])
+            shuffle.set_state(state["rng"]["shuffle"])
+            torch.set_rng_state(state["rng"]["torch"])
+            history = list(state["history"])
+        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+            raise CheckpointError(f"{out / CHECKPOINT} does not fit this run "
+                                  f"({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})"
+                                  ) from None
     else:
         ev = evaluate(sampler, eval_targets)
         history = [_row(0, ev, ev["mean_error_m"], None, 0, 0, 0.0)]
@@ -227,6 +262,8 @@ def load_run(run_dir: str | Path, device: str = "cpu"):
     from .methods import make_sampler
     from .scenarios import scenario as make_scenario
 
+    if not isinstance(run_dir, str | os.PathLike):
+        raise InvalidInputError(f"run_dir: expected a path, got {type(run_dir).__name__}")
     run = Path(run_dir)
     if not run.is_dir():
         raise RunDirectoryError(f"run directory not found: {run}")

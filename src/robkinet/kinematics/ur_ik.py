@@ -17,6 +17,8 @@ import math
 
 import torch
 
+from ..errors import InvalidInputError
+from ..validation import check_poses, check_trailing
 from .chains import DHChain
 from .safe import safe_acos, safe_atan2
 from .transforms import invert
@@ -76,6 +78,19 @@ def _solve(chain: DHChain, T: torch.Tensor, clamp: bool):
     return torch.stack(sols, -2), torch.stack(valid, -1)
 
 
+def _check_chain(chain) -> None:
+    """Raise unless ``chain`` has the UR geometry the closed form assumes."""
+    ok = isinstance(chain, DHChain) and chain.dof == 6 and not chain.modified
+    if ok:
+        ur_alpha = torch.tensor([math.pi / 2, 0, 0, math.pi / 2, -math.pi / 2, 0], dtype=torch.float64)
+        ok = (bool((chain.a[[0, 3, 4, 5]] == 0).all()) and bool((chain.offset == 0).all())
+              and bool(torch.allclose(chain.alpha, ur_alpha, atol=1e-9)))
+    if not ok:
+        raise InvalidInputError(f"ur_ik: {chain!r} is not a UR-type arm; expected a standard-DH "
+                                "6-joint DHChain with a1 = a4 = a5 = a6 = 0, zero offsets and "
+                                "alpha = [pi/2, 0, 0, pi/2, -pi/2, 0] (e.g. rk.robot('ur10e'))")
+
+
 def _pad(q_partial: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
     """(θ1, θ5, θ6) → a full configuration with zeros for θ2–θ4 (only A1, A5, A6 are used)."""
     z = torch.zeros_like(q_partial[..., 0])
@@ -87,7 +102,11 @@ def ur_ik(chain: DHChain, T_base_ee: torch.Tensor) -> tuple[torch.Tensor, torch.
 
     ``valid`` is False where a branch does not exist (target out of reach); those entries are
     NaN. Angles are wrapped to (−π, π] (add 2π multiples for the ±2π limits).
+    Raises :class:`~robkinet.errors.InvalidInputError` for a non-UR chain or poses that are not
+    finite rigid transforms; an unreachable pose is not an error (``valid`` is False).
     """
+    _check_chain(chain)
+    T_base_ee = check_poses(T_base_ee, "T_base_ee")
     q, ok = _solve(chain, T_base_ee, clamp=False)
     return q, ok
 
@@ -95,5 +114,7 @@ def ur_ik(chain: DHChain, T_base_ee: torch.Tensor) -> tuple[torch.Tensor, torch.
 def ur_ik_clamped(chain: DHChain, T_base_ee: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Like :func:`ur_ik` with every ``acos`` argument clamped to [−1, 1]: every branch returns a
     configuration; ``FK(q)`` then lies as near the target as the clamped geometry gets, so its
-    pose error measures how far out of reach a target is (zero when it is reachable)."""
-    return _solve(chain, T_base_ee, clamp=True)
+    pose error measures how far out of reach a target is (zero when it is reachable).
+    Checks the chain and the shape only (it sits inside training losses)."""
+    _check_chain(chain)
+    return _solve(chain, check_trailing(T_base_ee, "T_base_ee", (4, 4), finite=False), clamp=True)

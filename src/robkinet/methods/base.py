@@ -7,7 +7,7 @@ import torch
 from ..config import TrainConfig
 from ..errors import InvalidInputError
 from ..scenarios import Scenario
-from ..validation import check_poses
+from ..validation import check_count, check_device, check_poses
 
 __all__ = ["Sampler"]
 
@@ -36,12 +36,12 @@ class Sampler:
     # -- lifecycle ---------------------------------------------------------------
     def setup(self, scenario: Scenario, config: TrainConfig) -> Sampler:
         """Build the method for ``scenario`` with ``config`` (seeded by ``config.seed``)."""
-        try:
-            self.device = torch.device(config.device)
-        except RuntimeError:
-            raise InvalidInputError(f"device: {config.device!r} is not a torch device") from None
-        if self.device.type == "cuda" and not torch.cuda.is_available():
-            raise InvalidInputError(f"device {config.device!r} requested but CUDA is not available")
+        if not isinstance(scenario, Scenario):
+            raise InvalidInputError(f"scenario: expected a Scenario (e.g. rk.scenario('planar2')), "
+                                    f"got {type(scenario).__name__}")
+        if not isinstance(config, TrainConfig):
+            raise InvalidInputError(f"config: expected a TrainConfig, got {type(config).__name__}")
+        self.device = check_device(config.device)
         self.scenario, self.config = scenario, config
         torch.manual_seed(config.seed)
         self._build()
@@ -127,9 +127,8 @@ class Sampler:
         """
         if self.scenario is None:
             raise InvalidInputError(f"{self.name}: call setup() or fit() before sample()")
-        if int(attempts) < 1:
-            raise InvalidInputError(f"attempts: expected >= 1, got {attempts}")
-        if n is not None and (int(n) < 1 or int(attempts) != 1):
+        attempts = check_count(attempts, "attempts", minimum=1)
+        if n is not None and (check_count(n, "n") < 1 or int(attempts) != 1):
             raise InvalidInputError(f"n: expected >= 1 with attempts = 1, got n={n}, "
                                     f"attempts={attempts}")
         targets = check_poses(targets)

@@ -147,11 +147,11 @@ class AmmrDC(AmmrScenario):
     def _label(self, base, arm):
         return base
 
-    def task_error(self, configs, targets):
+    def _task_error(self, configs, targets):
         _, pos, rot, _ = self.best_branch(configs, targets)
         return pos, rot
 
-    def loss(self, configs, targets):
+    def _loss(self, configs, targets):
         _, pos, rot, _ = self.best_branch(configs, targets)
         return pos + ROT_WEIGHT * rot + self.ws.base_violation(configs[..., 1:3], BASE_SLACK)
 
@@ -186,11 +186,11 @@ class AmmrWBC(AmmrScenario):
     def _label(self, base, arm):
         return torch.cat([base, arm], -1)
 
-    def task_error(self, configs, targets):
+    def _task_error(self, configs, targets):
         return pose_error(self.robot._forward(configs), targets)
 
-    def loss(self, configs, targets):
-        pos, rot = self.task_error(configs, targets)
+    def _loss(self, configs, targets):
+        pos, rot = self._task_error(configs, targets)
         return (pos + ROT_WEIGHT * rot + self.ws.base_violation(configs[..., 1:3], BASE_SLACK)
                 + self.limit_violation(configs))
 

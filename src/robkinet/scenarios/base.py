@@ -12,7 +12,7 @@ import torch
 
 from ..errors import InvalidInputError
 from ..kinematics import Chain
-from ..validation import check_poses, check_trailing
+from ..validation import check_count, check_device, check_float_dtype, check_poses, check_trailing
 
 __all__ = ["CheckResult", "Scenario"]
 
@@ -121,10 +121,10 @@ class Scenario:
         """The same draw as :meth:`sample_targets` with the configuration that generated each
         target: ``(targets (n, 4, 4), configs (n, out_dim))`` — the supervised baseline's labels.
         """
-        if int(n) < 0:
-            raise InvalidInputError(f"n: expected a count >= 0, got {n}")
-        g = torch.Generator().manual_seed(int(seed))
-        T, q = self._sample_labelled(int(n), g)
+        n, seed = check_count(n, "n"), check_count(seed, "seed", minimum=None)
+        dtype, device = check_float_dtype(dtype), check_device(device)
+        g = torch.Generator().manual_seed(seed)
+        T, q = self._sample_labelled(n, g)
         dtype = dtype or torch.get_default_dtype()
         return T.to(dtype=dtype, device=device), q.to(dtype=dtype, device=device)
 
@@ -141,8 +141,8 @@ class Scenario:
 
     # -- what methods use --------------------------------------------------------
     def features(self, targets: torch.Tensor) -> torch.Tensor:
-        """``targets (n, 4, 4)`` → network input ``(n, feature_dim)``, roughly unit scale."""
-        return self._features(targets)
+        """``targets (..., 4, 4)`` → network input ``(..., feature_dim)``, roughly unit scale."""
+        return self._features(check_poses(targets))
 
     def limits_like(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Output-space limits ``(out_dim,)`` each, in ``x``'s dtype and device."""
@@ -156,12 +156,25 @@ class Scenario:
 
     def task_error(self, configs: torch.Tensor, targets: torch.Tensor
                    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Differentiable ``(position error (n,) m, rotation error (n,) rad)``."""
-        raise NotImplementedError
+        """Differentiable ``(position error (n,) m, rotation error (n,) rad)`` of
+        ``configs (n, out_dim)`` against ``targets (n, 4, 4)`` (validated like :meth:`check`)."""
+        return self._task_error(*self._pairs(configs, targets))
 
     def loss(self, configs: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
-        """Differentiable per-pair training loss ``(n,)`` in task space (no labels)."""
-        raise NotImplementedError
+        """Differentiable per-pair training loss ``(n,)`` in task space (no labels) of
+        ``configs (n, out_dim)`` against ``targets (n, 4, 4)`` (validated like :meth:`check`)."""
+        return self._loss(*self._pairs(configs, targets))
+
+    def _pairs(self, configs, targets) -> tuple[torch.Tensor, torch.Tensor]:
+        """Validated ``(configs (n, out_dim), targets (n, 4, 4))``, targets cast to configs'
+        dtype and device; raises :class:`~robkinet.errors.InvalidInputError` otherwise."""
+        targets = check_poses(targets)
+        configs = check_trailing(configs, "configs", (self.out_dim,))
+        if targets.dim() != 3 or configs.dim() != 2 or len(targets) != len(configs):
+            raise InvalidInputError(
+                f"expected configs (n, {self.out_dim}) and targets (n, 4, 4) with the same n, "
+                f"got {tuple(configs.shape)} and {tuple(targets.shape)}")
+        return configs, targets.to(dtype=configs.dtype, device=configs.device)
 
     # -- the exact check -----------------------------------------------------
     def check(self, configs, targets) -> CheckResult:
@@ -170,18 +183,12 @@ class Scenario:
         Raises :class:`~robkinet.errors.InvalidInputError` on wrong shapes or NaN/inf;
         an unreachable target is not an error: its ``ok`` is False.
         """
-        targets = check_poses(targets)
-        configs = check_trailing(configs, "configs", (self.out_dim,))
-        if targets.dim() != 3 or configs.dim() != 2 or len(targets) != len(configs):
-            raise InvalidInputError(
-                f"expected configs (n, {self.out_dim}) and targets (n, 4, 4) with the same n, "
-                f"got {tuple(configs.shape)} and {tuple(targets.shape)}")
-        targets = targets.to(dtype=configs.dtype, device=configs.device)
+        configs, targets = self._pairs(configs, targets)
         with torch.no_grad():
             return self._check(configs, targets)
 
     def _check(self, configs: torch.Tensor, targets: torch.Tensor) -> CheckResult:
-        pos, rot = self.task_error(configs, targets)
+        pos, rot = self._task_error(configs, targets)
         lo, hi = self.limits_like(configs)
         in_limits = ((configs >= lo) & (configs <= hi)).all(-1)
         ok = in_limits & (pos <= self.position_tolerance)
@@ -190,7 +197,14 @@ class Scenario:
         return CheckResult(ok, pos, rot, in_limits, self.position_tolerance,
                            self.rotation_tolerance)
 
-    # -- subclass hooks --------------------------------------------------------
+    # -- subclass hooks (inputs already validated) -------------------------------
+    def _task_error(self, configs: torch.Tensor, targets: torch.Tensor
+                    ) -> tuple[torch.Tensor, torch.Tensor]:
+        raise NotImplementedError
+
+    def _loss(self, configs: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError
+
     def _sample_labelled(self, n: int, generator: torch.Generator
                          ) -> tuple[torch.Tensor, torch.Tensor]:
         raise NotImplementedError

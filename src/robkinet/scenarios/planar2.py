@@ -63,11 +63,11 @@ class Planar2(Scenario):
         edge = torch.sqrt(torch.relu(1.0 - r) + 1e-12)
         return torch.cat([p, bearing, r, edge], dim=-1)
 
-    def task_error(self, configs, targets):
+    def _task_error(self, configs, targets):
         return pose_error(self.robot._forward(configs), targets)
 
-    def loss(self, configs, targets):
-        pos, _ = self.task_error(configs, targets)
+    def _loss(self, configs, targets):
+        pos, _ = self._task_error(configs, targets)
         return pos + self.limit_violation(configs)
 
     def solutions(self, targets: torch.Tensor) -> torch.Tensor:
