@@ -114,7 +114,7 @@ class Sampler:
         order = torch.where(ok, score, score + 1e6).argsort(dim=1, stable=True)
         return order, ok.gather(1, order)
 
-    def sample(self, targets, attempts: int = 1, n: int | None = None
+    def sample(self, targets, attempts: int = 1, n: int | None = None, refine: bool = False
                ) -> tuple[torch.Tensor, torch.Tensor]:
         """``targets (n_targets, 4, 4)`` → ``(configs (n_targets, out_dim), ok (n_targets,) bool)``.
 
@@ -124,7 +124,12 @@ class Sampler:
         With ``n`` = K it returns K alternatives per target, best first:
         ``(configs (n_targets, K, out_dim), ok (n_targets, K))`` — the heads of a multi-head
         network (``heads`` >= K), or K independent proposals of a stochastic sampler.
+
+        ``refine=True`` polishes every answer with a few Levenberg–Marquardt steps
+        (:func:`robkinet.refine.refine`) before the check.
         """
+        from .. import refine as refinement
+
         if self.scenario is None:
             raise InvalidInputError(f"{self.name}: call setup() or fit() before sample()")
         attempts = check_count(attempts, "attempts", minimum=1)
@@ -138,6 +143,9 @@ class Sampler:
         with torch.no_grad():
             if n is not None:
                 cand = self.propose_many(targets, int(n))
+                if refine:
+                    cand = refinement.refine(self.scenario, cand, targets[:, None].expand(
+                        -1, cand.shape[1], 4, 4))
                 order, ok = self.rank(cand, targets)
                 return cand.gather(1, order[..., None].expand_as(cand)), ok
             configs = self.propose(targets)
@@ -150,4 +158,6 @@ class Sampler:
                 passed = self.scenario.check(retry, targets[todo]).ok
                 configs[todo[passed]] = retry[passed]
                 ok[todo[passed]] = True
+            if refine:
+                configs, ok = refinement.refine_answers(self.scenario, configs, targets, ok)
         return configs, ok

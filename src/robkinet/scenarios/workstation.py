@@ -73,6 +73,26 @@ class Workstation:
         cell = torch.relu(torch.linalg.vector_norm(xy - c, dim=-1) - self.cell_radius + slack)
         return keep + cell
 
+    def project_base(self, xy: torch.Tensor, slack: float = 1e-6) -> torch.Tensor:
+        """Base positions ``xy (..., 2)`` moved the least distance that puts them ``slack``
+        metres inside the allowed region (outside the keep-out zone, inside the workcell);
+        those already there are returned unchanged. Not differentiable (a projection)."""
+        c = torch.tensor(self.pack_center, dtype=xy.dtype, device=xy.device)
+        half = torch.tensor(self.pack_size, dtype=xy.dtype, device=xy.device) / 2
+        d = (xy - c).abs() - half
+        sign = torch.where(xy >= c, 1.0, -1.0).to(xy)
+        need = self.keep_out_margin + slack - self.footprint_distance(xy)
+        # outside the footprint its distance grows along the clamped offset (unit after norm);
+        # inside it along the axis of the nearest side
+        out_dir = torch.clamp(d, min=0)
+        out_dir = out_dir / torch.linalg.vector_norm(out_dir, dim=-1, keepdim=True).clamp_min(1e-300)
+        axis = torch.nn.functional.one_hot(d.argmax(-1), 2).to(xy)
+        direction = sign * torch.where((d > 0).any(-1, keepdim=True), out_dir, axis)
+        moved = torch.where((need > 0)[..., None], xy + need.clamp_min(0)[..., None] * direction, xy)
+        r = torch.linalg.vector_norm(moved - c, dim=-1, keepdim=True)
+        limit = self.cell_radius - slack
+        return torch.where(r > limit, c + (moved - c) * (limit / r), moved)
+
     def base_ok(self, xy: torch.Tensor) -> torch.Tensor:
         """``(...,)`` bool: outside the keep-out zone and inside the workcell."""
         c = torch.tensor(self.pack_center, dtype=xy.dtype, device=xy.device)

@@ -1,0 +1,181 @@
+"""Refinement: batched damped least squares (Levenberg–Marquardt) from the network's answers.
+
+The residual is the end effector's pose error ``r(q) = (p(q) − p*, log(R*ᵀ R(q)))`` (metres,
+and the rotation vector of the error in radians); scenarios that leave orientation free
+(``rotation_tolerance is None``, e.g. ``planar2``) use the position rows only. Each iteration
+solves ``(JᵀJ + λI) δ = −Jᵀr`` for every pair at once (``J`` by forward-mode autodiff of the
+scenario's own chain, one reverse pass per residual row), projects ``q + δ`` back into the
+constraints — joints clamped to their limits, a joint whose range spans a full turn wrapped
+into it instead, and for the AMMR the base moved out of the keep-out zone and into the
+workcell (:meth:`~robkinet.scenarios.Workstation.project_base`) — and keeps the step only if it
+lowers ``‖r‖²`` (then ``λ`` shrinks ×10, else it grows ×10, per pair). Everything runs in
+float64; the result comes back in the input's dtype.
+
+The refinement works in the robot's full configuration space. For ``ammr-dc``, whose network
+answers only the base, that is the whole-body sense: the 9-DOF start is the base with the best
+closed-form IK branch (:meth:`~robkinet.scenarios.AmmrDC.arm_configuration`), LM moves base and
+arm together, and the refined base is returned — the check then recomputes the arm from it by
+the closed-form IK, which is exact wherever the refined whole-body configuration reaches.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from .errors import InvalidInputError
+from .kinematics import rotation_angle
+from .validation import check_poses, check_trailing
+
+__all__ = ["refine", "refine_answers", "pose_residual", "log_so3", "residual_jacobian"]
+
+TWO_PI = 2 * math.pi
+
+
+def log_so3(R: torch.Tensor) -> torch.Tensor:
+    """Rotation vector (axis · angle) ``(..., 3)`` of rotations ``R (..., 3, 3)``, angle in [0, π].
+
+    Finite with finite derivatives everywhere except exactly at π (where the axis is
+    ambiguous); near 0 it uses the series ``θ / (2 sin θ) ≈ 1/2 + θ²/12``.
+    """
+    w = torch.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0],
+                     R[..., 1, 0] - R[..., 0, 1]], dim=-1)
+    theta = rotation_angle(R)
+    sin = torch.sin(theta)
+    small = sin < 1e-4
+    safe = torch.where(small, torch.ones_like(sin), sin)
+    factor = torch.where(small, 0.5 + theta * theta / 12, theta / (2 * safe))
+    return factor[..., None] * w
+
+
+def pose_residual(T: torch.Tensor, T_target: torch.Tensor, rotation: bool = True) -> torch.Tensor:
+    """``T, T_target (..., 4, 4)`` → ``(..., 6)`` (position error m, rotation vector rad) or
+    ``(..., 3)`` without ``rotation``."""
+    dp = T[..., :3, 3] - T_target[..., :3, 3]
+    if not rotation:
+        return dp
+    R_err = T_target[..., :3, :3].transpose(-1, -2) @ T[..., :3, :3]
+    return torch.cat([dp, log_so3(R_err)], dim=-1)
+
+
+def residual_jacobian(chain, q: torch.Tensor, targets: torch.Tensor, rotation: bool = True
+                      ) -> tuple[torch.Tensor, torch.Tensor]:
+    """``q (n, dof)``, ``targets (n, 4, 4)`` → ``(r (n, m), J (n, m, dof))`` with ``J = ∂r/∂q``
+    through ``chain._forward`` (``m`` = 6, or 3 without ``rotation``).
+
+    Reverse mode, one backward pass per residual row over the whole batch (the pairs are
+    independent, so the gradient of a row's sum is that row of every pair's Jacobian); it works
+    for any chain autograd can differentiate, including pytorch-kinematics' custom backward.
+    """
+    with torch.enable_grad():
+        qq = q.detach().requires_grad_(True)
+        r = pose_residual(chain._forward(qq), targets, rotation)
+        m = r.shape[-1]
+        rows = [torch.autograd.grad(r[:, i].sum(), qq, retain_graph=i < m - 1, allow_unused=True)[0]
+                for i in range(m)]
+    rows = [torch.zeros_like(q) if g is None else g for g in rows]
+    return r.detach(), torch.stack(rows, dim=1)
+
+
+class _FullSpace:
+    """The scenario's output space ↔ the robot's configuration space, and the projection."""
+
+    def __init__(self, scenario):
+        from .scenarios.ammr import AmmrScenario
+
+        self.scenario, self.chain = scenario, scenario.robot
+        self.lift = None
+        if scenario.out_dim != self.chain.dof:
+            self.lift = getattr(scenario, "arm_configuration", None)
+            if self.lift is None:
+                raise InvalidInputError(f"{scenario.name}: cannot refine: its output space "
+                                        f"({scenario.out_dim}) is not the robot's ({self.chain.dof}) "
+                                        "and it has no arm_configuration()")
+        self.ws = scenario.ws if isinstance(scenario, AmmrScenario) else None
+        self.rotation = scenario.rotation_tolerance is not None
+
+    def to_full(self, configs, targets):
+        return configs if self.lift is None else self.lift(configs, targets)
+
+    def from_full(self, q):
+        return q if self.lift is None else q[..., : self.scenario.out_dim]
+
+    def project(self, q):
+        lo, hi = self.chain.limits_like(q)
+        turn = (hi - lo) >= TWO_PI - 1e-9
+        wrapped = lo + torch.remainder(q - lo, TWO_PI)
+        q = torch.where(turn & ((q < lo) | (q > hi)), wrapped, torch.minimum(torch.maximum(q, lo), hi))
+        if self.ws is not None:
+            q = torch.cat([q[..., :1], self.ws.project_base(q[..., 1:3]), q[..., 3:]], dim=-1)
+        return q
+
+
+def refine(scenario, configs, targets, iterations: int = 10, damping: float = 1e-6,
+           position_tol: float = 1e-9, rotation_tol: float = 1e-9) -> torch.Tensor:
+    """Refine ``configs (..., out_dim)`` (the scenario's output space) towards ``targets
+    (..., 4, 4)`` with at most ``iterations`` LM steps; returns refined configs of the same shape
+    and dtype, inside the constraints (see the module docstring).
+
+    ``damping`` is the initial λ (per pair, adapted). Stops early once every pair is within
+    ``position_tol`` metres and ``rotation_tol`` radians (rotation only where the scenario
+    constrains it).
+    """
+    configs = check_trailing(configs, "configs", (scenario.out_dim,))
+    targets = check_poses(targets)
+    if targets.shape[:-2] != configs.shape[:-1]:
+        raise InvalidInputError(f"configs {tuple(configs.shape)} and targets {tuple(targets.shape)} "
+                                "need the same leading (batch) shape")
+    if int(iterations) < 0 or not damping > 0:
+        raise InvalidInputError(f"iterations must be >= 0 and damping > 0, got {iterations}, {damping}")
+    batch, dtype = configs.shape[:-1], configs.dtype
+    if configs.numel() == 0 or int(iterations) == 0:
+        return configs.clone()
+    space = _FullSpace(scenario)
+    T = targets.reshape(-1, 4, 4).to(dtype=torch.float64, device=configs.device)
+    with torch.no_grad():
+        q = space.project(space.to_full(configs.reshape(-1, scenario.out_dim).double(), T))
+        q = _lm(space, q, T, int(iterations), float(damping), position_tol, rotation_tol)
+    return space.from_full(q).to(dtype).reshape(*batch, scenario.out_dim)
+
+
+def _lm(space, q, T, iterations, damping, position_tol, rotation_tol):
+    """LM on the pairs not yet within tolerance (the active set shrinks as pairs converge):
+    per iteration one FK of the trial step, and one Jacobian where the step was accepted."""
+    chain, rot = space.chain, space.rotation
+    q = q.clone()
+    eye = torch.eye(q.shape[-1], dtype=q.dtype, device=q.device)
+    lam = torch.full(q.shape[:1], damping, dtype=q.dtype, device=q.device)
+    r, J = residual_jacobian(chain, q, T, rot)
+    for it in range(iterations):
+        done = r[:, :3].norm(dim=-1) <= position_tol
+        if rot:
+            done &= r[:, 3:].norm(dim=-1) <= rotation_tol
+        act = (~done).nonzero().flatten()
+        if act.numel() == 0:
+            break
+        qa, ra, Ja, la = q[act], r[act], J[act], lam[act]
+        Jt = Ja.transpose(-1, -2)
+        step = torch.linalg.solve(Jt @ Ja + la[:, None, None] * eye, -(Jt @ ra[..., None]))[..., 0]
+        q_new = space.project(qa + step)
+        r_new = pose_residual(chain._forward(q_new), T[act], rot)
+        accept = (r_new * r_new).sum(-1) < (ra * ra).sum(-1)
+        lam[act] = torch.where(accept, (la / 10).clamp_min(1e-12), (la * 10).clamp_max(1e6))
+        idx = act[accept]
+        q[idx], r[idx] = q_new[accept], r_new[accept]
+        if it < iterations - 1 and idx.numel():  # the last step needs no Jacobian
+            J[idx] = residual_jacobian(chain, q[idx], T[idx], rot)[1]
+    return q
+
+
+def refine_answers(scenario, configs: torch.Tensor, targets: torch.Tensor, ok: torch.Tensor,
+                   **options) -> tuple[torch.Tensor, torch.Tensor]:
+    """What ``Sampler.sample(refine=True)`` runs: refine ``configs (..., out_dim)``, re-check them
+    against ``targets (..., 4, 4)``, and keep an original answer that passed where its refined
+    version does not (a projection can, rarely, cost accuracy). Returns ``(configs, ok)``."""
+    refined = refine(scenario, configs, targets, **options)
+    flat = refined.reshape(-1, scenario.out_dim)
+    T = targets.reshape(-1, 4, 4).to(flat)
+    new_ok = scenario.check(flat, T).ok.view(ok.shape)
+    keep_old = ok & ~new_ok
+    return torch.where(keep_old[..., None], configs, refined), new_ok | ok
