@@ -14,6 +14,7 @@ Needs the ``rl`` extra (``pip install 'robkinet[rl]'``).
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -180,7 +181,8 @@ class DDPGSampler(Sampler):
                 "critic_optimizer": m.critic.optimizer.state_dict(),
                 "num_timesteps": m.num_timesteps,
                 "buffer": {k: torch.from_numpy(getattr(buf, k)[: buf.size()].copy())
-                           for k in ("observations", "actions", "rewards", "dones")}}
+                           for k in ("observations", "actions", "rewards", "dones")},
+                "rollout": _rollout_state(m)}
 
     def load_state_dict(self, state):
         if not state:
@@ -199,6 +201,36 @@ class DDPGSampler(Sampler):
                 getattr(buf, k)[:n] = v.numpy()
             buf.next_observations[:n] = buf.observations[:n]
             buf.pos, buf.full = n % buf.buffer_size, n >= buf.buffer_size
+            if "rollout" in state:
+                _load_rollout_state(m, state["rollout"])
 
     def model_state(self):
         return {"policy": self.model.policy.state_dict()} if self.model is not None else {}
+
+
+def _rollout_state(m) -> dict:
+    """What stable-baselines3 keeps between ``learn`` calls outside the networks and the buffer,
+    so that a resumed run continues bit-identically: numpy's global RNG (exploration noise,
+    minibatch indices), the env's RNG (which target each episode shows), the pending observation
+    and the counters."""
+    # stable-baselines3 draws from numpy's legacy global RNG, so that is the state to keep
+    _, keys, pos, has_gauss, cached = np.random.get_state()  # noqa: NPY002
+    env = m.env.envs[0].unwrapped
+    return {"numpy": {"keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos),
+                      "has_gauss": int(has_gauss), "cached_gaussian": float(cached)},
+            "env": json.dumps(env.np_random.bit_generator.state), "env_i": int(env._i),
+            "last_obs": None if m._last_obs is None else torch.from_numpy(np.array(m._last_obs)),
+            "n_updates": int(m._n_updates), "episode_num": int(m._episode_num)}
+
+
+def _load_rollout_state(m, st: dict) -> None:
+    r = st["numpy"]
+    np.random.set_state(("MT19937", r["keys"].numpy().astype(np.uint32), r["pos"],  # noqa: NPY002
+                         r["has_gauss"], r["cached_gaussian"]))
+    env = m.env.envs[0].unwrapped
+    env.np_random.bit_generator.state = json.loads(st["env"])
+    env._i = st["env_i"]
+    if st["last_obs"] is not None and hasattr(m.env.envs[0], "needs_reset"):
+        m.env.envs[0].needs_reset = False  # the Monitor wrapper: its episode is under way
+    m._last_obs = None if st["last_obs"] is None else st["last_obs"].numpy()
+    m._n_updates, m._episode_num = st["n_updates"], st["episode_num"]
