@@ -13,6 +13,7 @@ from .errors import (  # noqa: E402
     RunDirectoryError,
     UnknownNameError,
 )
+from .kinematics.urdf import robot_from_urdf  # noqa: E402
 from .methods import Sampler, make_sampler  # noqa: E402
 from .pretrained import pretrained  # noqa: E402
 from .robots import robot  # noqa: E402
@@ -31,6 +32,7 @@ __all__ = [
     "make_sampler",
     "pretrained",
     "robot",
+    "robot_from_urdf",
     "CheckResult",
     "Scenario",
     "scenario",

@@ -51,6 +51,14 @@ def cmd_train(args) -> int:
     from .training import fit, summarize
 
     config = _config_from_args(args)
+    if args.urdf or args.end_link:
+        from .errors import InvalidInputError
+        from .scenarios import urdf_spec
+
+        if not (args.urdf and args.end_link):
+            raise InvalidInputError("--urdf and --end-link go together")
+        config = config.replace(scenario=urdf_spec(args.urdf, args.end_link, args.base_link,
+                                                   args.mobile))
     sampler = make_sampler(config.method)
     history = fit(sampler, scenario(config.scenario), config, out_dir=args.out,
                   resume=args.resume, overwrite=args.overwrite, progress=not args.no_progress)
@@ -169,6 +177,12 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--resume", action="store_true", help="continue the run in --out")
     t.add_argument("--overwrite", action="store_true", help="replace a run already in --out")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    g = t.add_argument_group("a URDF robot instead of a named scenario (needs robkinet[urdf]): "
+                             "reach 6-D poses, targets from FK of random configurations")
+    g.add_argument("--urdf", metavar="FILE", help="URDF file")
+    g.add_argument("--end-link", metavar="NAME", help="end-effector link of the chain")
+    g.add_argument("--base-link", metavar="NAME", help="base link of the chain [the URDF's root]")
+    g.add_argument("--mobile", action="store_true", help="mount the arm on the planar base (psi, x, y)")
     _add_config_flags(t)
     t.set_defaults(fn=cmd_train)
 

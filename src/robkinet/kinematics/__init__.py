@@ -11,6 +11,7 @@ from .transforms import (
     rotation_angle,
     translation,
 )
+from .urdf import UrdfChain, robot_from_urdf
 
 __all__ = [
     "Chain",
@@ -26,4 +27,6 @@ __all__ = [
     "rot_z",
     "rotation_angle",
     "translation",
+    "UrdfChain",
+    "robot_from_urdf",
 ]

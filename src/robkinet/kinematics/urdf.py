@@ -1,0 +1,165 @@
+"""Serial chains from URDF files, through pytorch-kinematics (``pip install 'robkinet[urdf]'``).
+
+:func:`robot_from_urdf` returns a :class:`~robkinet.kinematics.Chain` like the built-in robots
+(``forward``, ``_forward``, ``joint_limits``, ``limits_like``, ``joint_names``), so scenarios,
+training, refinement and export use it unchanged; ``mobile=True`` mounts the arm on the planar
+base (ψ, x, y) of :class:`~robkinet.kinematics.MobileBaseArm`.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from pathlib import Path
+
+import torch
+
+from ..errors import InvalidInputError, RobkinetError, UnknownNameError
+from .chains import Chain, MobileBaseArm, mount_offset
+
+__all__ = ["UrdfChain", "robot_from_urdf", "example_urdf"]
+
+
+def _pk():
+    try:
+        import pytorch_kinematics as pk
+    except ImportError:
+        raise RobkinetError("URDF robots need the urdf extra: pip install 'robkinet[urdf]'") from None
+    return pk
+
+
+class UrdfChain(Chain):
+    """The serial chain ``base_link → end_link`` of a URDF: ``q (..., dof) → T_base_ee (..., 4, 4)``.
+
+    Joints are the chain's movable (revolute, prismatic) joints in order from the base; a
+    continuous joint or one without limits gets [−π, π]. Forward kinematics is
+    pytorch-kinematics' batched FK (differentiable; its backward is the analytic geometric
+    Jacobian), on a copy of the parsed chain per dtype and device.
+    """
+
+    def __init__(self, path: str | Path, end_link: str, base_link: str | None = None):
+        pk = _pk()
+        path = Path(path)
+        try:
+            text = path.read_bytes()
+        except OSError as exc:
+            raise InvalidInputError(f"URDF file {path} cannot be read ({exc.strerror or exc})") from None
+        try:
+            robot = _parse(text)
+            full = pk.Chain(_frame_tree(pk, robot, robot.get_root()), dtype=torch.float64)
+        except Exception as exc:  # noqa: BLE001 - any parser failure means a bad file
+            raise InvalidInputError(f"{path} is not a readable URDF ({type(exc).__name__}: {exc})"
+                                    ) from None
+        links = full.get_link_names()
+        for name in (end_link, base_link):
+            if name is not None and name not in links:
+                raise UnknownNameError("URDF link", name, links)
+        try:
+            serial = pk.SerialChain(full, end_link, base_link or "", dtype=torch.float64)
+        except (ValueError, KeyError, IndexError) as exc:
+            raise InvalidInputError(f"{path}: no serial chain from {base_link or 'the root'} to "
+                                    f"{end_link} ({exc})") from None
+        if serial.n_joints == 0:
+            raise InvalidInputError(f"{path}: the chain to {end_link} has no movable joint")
+        lo, hi = serial.get_joint_limits()
+        lo = [v if v is not None and math.isfinite(v) else -math.pi for v in lo]
+        hi = [v if v is not None and math.isfinite(v) else math.pi for v in hi]
+        super().__init__(lo, hi, serial.get_joint_parameter_names())
+        self._pk_chain = serial
+        self._pk_cache: dict[tuple, object] = {}
+        self._ee_index = int(serial.get_frame_indices(end_link)[0])
+        self.path, self.end_link, self.base_link = str(path), end_link, base_link
+        self.name = f"{path.stem}:{end_link}"
+
+    def _chain_like(self, q: torch.Tensor):
+        key = (q.dtype, q.device)
+        if key not in self._pk_cache:
+            self._pk_cache[key] = copy.deepcopy(self._pk_chain).to(dtype=q.dtype, device=q.device)
+        return self._pk_cache[key]
+
+    def _forward(self, q):
+        batch = q.shape[:-1]
+        flat = q.reshape(-1, self.dof)
+        if flat.shape[0] == 0:
+            return torch.eye(4, dtype=q.dtype, device=q.device).expand(*batch, 4, 4).clone()
+        T = self._chain_like(q).forward_kinematics_tensor(flat)[self._ee_index]
+        return T.reshape(*batch, 4, 4)
+
+
+def _parse(text: bytes):
+    """pytorch-kinematics' URDF parser, without its stderr notes on attributes it skips
+    (e.g. the Panda's ``dynamics`` extras)."""
+    from pytorch_kinematics.urdf_parser_py import xml_reflection
+    from pytorch_kinematics.urdf_parser_py.urdf import URDF
+
+    core = xml_reflection.core
+    saved, core.on_error = core.on_error, lambda message: None
+    try:
+        return URDF.from_xml_string(text)
+    finally:
+        core.on_error = saved
+
+
+def _transform64(pk, origin):
+    if origin is None:
+        return pk.Transform3d(dtype=torch.float64)
+    rpy = torch.tensor(origin.rpy, dtype=torch.float64)
+    return pk.Transform3d(rot=pk.quaternion_from_euler(rpy, "sxyz"),
+                          pos=torch.tensor(origin.xyz, dtype=torch.float64), dtype=torch.float64)
+
+
+def _frame_tree(pk, robot, link_name: str, joint=None):
+    """pytorch-kinematics' frame tree of ``robot`` below ``link_name``, built in float64
+    (``pk.build_chain_from_urdf`` parses origins and axes in float32, which would cap FK at
+    ~1e-7 m)."""
+    f = pk.frame.Frame(link_name)
+    if joint is None:
+        f.joint = pk.frame.Joint(dtype=torch.float64)
+    else:
+        kind = {"continuous": "revolute"}.get(joint.type, joint.type)
+        if kind not in ("revolute", "prismatic", "fixed"):
+            raise InvalidInputError(f"URDF joint {joint.name!r}: type {joint.type!r} is not supported")
+        limits = None
+        if joint.type != "continuous" and joint.limit is not None:
+            limits = (joint.limit.lower, joint.limit.upper)
+        axis = torch.tensor(joint.axis if joint.axis is not None else (0.0, 0.0, 1.0),
+                            dtype=torch.float64)
+        f.joint = pk.frame.Joint(joint.name, offset=_transform64(pk, joint.origin), joint_type=kind,
+                                 axis=axis, dtype=torch.float64, limits=limits)
+    link = robot.link_map[link_name]
+    f.link = pk.frame.Link(link.name, offset=_transform64(pk, getattr(link, "origin", None)))
+    f.children = [_frame_tree(pk, robot, j.child, j) for j in robot.joints if j.parent == link_name]
+    return f
+
+
+def robot_from_urdf(path: str | Path, end_link: str, base_link: str | None = None,
+                    mobile: bool = False, mount_height: float = 0.0, base_limits=None) -> Chain:
+    """A robot from a URDF file: the serial chain from ``base_link`` (default: the URDF's root)
+    to ``end_link``.
+
+    ``mobile=True`` mounts it ``mount_height`` metres above a planar base
+    (``q = (ψ, x, y, q_arm...)``, :class:`~robkinet.kinematics.MobileBaseArm`), whose limits
+    ``base_limits = (lower, upper)`` default to the AMMR's (ψ a full turn, x, y in ±2.5 m).
+    """
+    arm = UrdfChain(path, end_link, base_link)
+    if not mobile:
+        return arm
+    from ..robots import AMMR_BASE_LIMITS
+
+    lo, hi = base_limits if base_limits is not None else AMMR_BASE_LIMITS
+    return MobileBaseArm(arm, mount_offset(mount_height), lo, hi, name=f"mobile-{arm.name}")
+
+
+def example_urdf(relative: str) -> Path:
+    """A URDF shipped by the installed ``example-robot-data`` package, e.g.
+    ``"panda_description/urdf/panda.urdf"`` (found through the package's data path)."""
+    from importlib import metadata
+
+    try:
+        dist = metadata.distribution("example-robot-data")
+    except metadata.PackageNotFoundError:
+        raise RobkinetError("example URDFs need the urdf extra: pip install 'robkinet[urdf]'") from None
+    path = Path(dist.locate_file("cmeel.prefix/share/example-robot-data/robots")) / relative
+    if not path.exists():
+        raise InvalidInputError(f"no {relative} in example-robot-data ({path.parent} holds none)")
+    return path

@@ -1,0 +1,116 @@
+"""A generic reaching scenario for any chain (a URDF robot, a DH table): reach a 6-D pose.
+
+The network outputs every joint of the chain; targets are FK of configurations drawn uniformly
+within the joint limits (so every target is reachable); success is position within 1 mm,
+orientation within 1° and joints within limits. A joint whose limits span [−π, π] is answered
+as an angle (periodic, no seam).
+
+URDF scenarios are named by a spec string that :func:`robkinet.scenarios.scenario` (and so
+``load_run``, ``robkinet evaluate`` and ``robkinet sample``) rebuilds them from:
+``"urdf:PATH#END_LINK"`` plus optional ``#base=LINK`` and ``#mobile`` (see :func:`urdf_spec`).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import torch
+
+from ..errors import InvalidInputError
+from ..kinematics import Chain, make_transform, pose_error
+from .ammr import ROT_WEIGHT
+from .base import Scenario
+
+__all__ = ["ReachScenario", "urdf_spec", "urdf_scenario", "URDF_PREFIX"]
+
+URDF_PREFIX = "urdf:"
+#: configurations drawn once (fixed seed) to measure the workspace's size for the features
+_REACH_SAMPLES = 4096
+
+
+class ReachScenario(Scenario):
+    """Reach a full pose with any :class:`~robkinet.kinematics.Chain`; outputs = its joints.
+
+    Features: the target position over the workspace's reach (measured from FK of random
+    configurations) and the first and third columns of its rotation (9 values).
+    Loss: position (m) + ``ROT_WEIGHT`` · rotation (rad, 1° ≙ 1 mm) + joint-limit hinge.
+    """
+
+    position_tolerance = 1e-3
+    rotation_tolerance = math.radians(1.0)
+
+    def __init__(self, chain: Chain, name: str | None = None):
+        if not isinstance(chain, Chain):
+            raise InvalidInputError(f"chain: expected a robkinet Chain, got {type(chain).__name__}")
+        lo, hi = chain.joint_limits
+        periodic = tuple(bool(a <= -math.pi + 1e-6 and b >= math.pi - 1e-6)
+                         for a, b in zip(lo.tolist(), hi.tolist(), strict=True))
+        super().__init__(chain, chain.joint_names, lo, hi, periodic)
+        self.name = name or f"reach-{chain.name}"
+        g = torch.Generator().manual_seed(0)
+        u = torch.rand(_REACH_SAMPLES, chain.dof, generator=g, dtype=torch.float64)
+        with torch.no_grad():
+            p = chain._forward(lo + (hi - lo) * u)[..., :3, 3]
+        #: largest distance of the end effector from the base origin over random configurations
+        self.reach = float(torch.linalg.vector_norm(p, dim=-1).max().clamp_min(1e-3))
+
+    def _sample_labelled(self, n, generator):
+        u = torch.rand(n, self.out_dim, generator=generator, dtype=torch.float64)
+        q = self.lower + (self.upper - self.lower) * u
+        with torch.no_grad():
+            return self.robot._forward(q), q
+
+    def _features(self, targets):
+        R = targets[..., :3, :3]
+        return torch.cat([targets[..., :3, 3] / self.reach, R[..., :, 0], R[..., :, 2]], dim=-1)
+
+    def _task_error(self, configs, targets):
+        return pose_error(self.robot._forward(configs), targets)
+
+    def _loss(self, configs, targets):
+        pos, rot = self._task_error(configs, targets)
+        return pos + ROT_WEIGHT * rot + self.limit_violation(configs)
+
+    def target_from_values(self, values):
+        if len(values) not in (3, 6) or not all(math.isfinite(v) for v in values):
+            raise InvalidInputError(f"{self.name} target: expected X Y Z [RX RY RZ] (metres; rotation "
+                                    f"vector in radians, default none), finite, got {list(values)}")
+        v = torch.tensor([float(x) for x in values] + [0.0] * (6 - len(values)), dtype=torch.float64)
+        w = v[3:]
+        K = torch.zeros(3, 3, dtype=torch.float64)
+        K[0, 1], K[0, 2], K[1, 2] = -w[2], w[1], -w[0]
+        R = torch.linalg.matrix_exp(K - K.T)
+        return make_transform(R, v[:3])[None]
+
+
+def urdf_spec(path: str | Path, end_link: str, base_link: str | None = None,
+              mobile: bool = False) -> str:
+    """The scenario name of a URDF robot: ``"urdf:/abs/path.urdf#END[#base=BASE][#mobile]"``."""
+    if not end_link or "#" in end_link or (base_link and "#" in base_link):
+        raise InvalidInputError("URDF link names must be non-empty and contain no '#'")
+    path = Path(path).expanduser().resolve()
+    if "#" in str(path):
+        raise InvalidInputError(f"URDF path must not contain '#': {path}")
+    return (f"{URDF_PREFIX}{path}#{end_link}" + (f"#base={base_link}" if base_link else "")
+            + ("#mobile" if mobile else ""))
+
+
+def urdf_scenario(spec: str) -> ReachScenario:
+    """The :class:`ReachScenario` of a URDF robot from its spec (see :func:`urdf_spec`)."""
+    from ..kinematics.urdf import robot_from_urdf
+
+    parts = spec[len(URDF_PREFIX):].split("#") if spec.startswith(URDF_PREFIX) else []
+    if len(parts) < 2 or not parts[0] or not parts[1]:
+        raise InvalidInputError(f"URDF scenario {spec!r}: expected 'urdf:PATH#END_LINK"
+                                "[#base=LINK][#mobile]'")
+    base, mobile = None, False
+    for opt in parts[2:]:
+        if opt == "mobile":
+            mobile = True
+        elif opt.startswith("base="):
+            base = opt[len("base="):]
+        else:
+            raise InvalidInputError(f"URDF scenario {spec!r}: unknown option {opt!r} "
+                                    "(valid: base=LINK, mobile)")
+    return ReachScenario(robot_from_urdf(parts[0], parts[1], base, mobile=mobile), name=spec)

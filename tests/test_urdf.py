@@ -1,0 +1,131 @@
+import math
+
+import numpy as np
+import pytest
+import torch
+
+import robkinet as rk
+from robkinet.cli import main
+from robkinet.refine import refine
+from robkinet.scenarios import ReachScenario, urdf_spec
+
+pytest.importorskip("pytorch_kinematics")
+pin = pytest.importorskip("pinocchio")
+from robkinet.kinematics.urdf import example_urdf  # noqa: E402
+
+PANDA = ("panda_description/urdf/panda.urdf", "panda_hand", 7)
+UR5 = ("ur_description/urdf/ur5_robot.urdf", "tool0", 6)
+
+
+def _pin_fk(path, frame, names, q):
+    model = pin.buildModelFromUrdf(str(path))
+    data = model.createData()
+    fid = model.getFrameId(frame)
+    out = []
+    for row in q:
+        qp = pin.neutral(model)
+        for name, v in zip(names, row.tolist(), strict=True):
+            qp[model.joints[model.getJointId(name)].idx_q] = v
+        pin.framesForwardKinematics(model, data, qp)
+        out.append(data.oMf[fid].homogeneous.copy())
+    return torch.from_numpy(np.stack(out))
+
+
+@pytest.mark.parametrize("rel, end, dof", [PANDA, UR5], ids=["panda", "ur5"])
+def test_fk_matches_pinocchio_in_float64(rel, end, dof):
+    path = example_urdf(rel)
+    robot = rk.robot_from_urdf(path, end)
+    assert robot.dof == dof and len(robot.joint_names) == dof
+    lo, hi = robot.joint_limits
+    g = torch.Generator().manual_seed(0)
+    q = lo + (hi - lo) * torch.rand(20, dof, generator=g, dtype=torch.float64)
+    T = robot.forward(q)
+    assert T.dtype == torch.float64
+    assert float((T - _pin_fk(path, end, robot.joint_names, q)).abs().max()) < 1e-9
+
+
+def test_urdf_chain_batch_shapes_dtypes_and_gradients():
+    robot = rk.robot_from_urdf(example_urdf(PANDA[0]), PANDA[1])
+    q = torch.zeros(3, 5, 7, dtype=torch.float64)
+    assert robot.forward(q).shape == (3, 5, 4, 4)
+    assert robot.forward(q[0, 0]).shape == (4, 4)
+    assert robot.forward(q[:0]).shape == (0, 5, 4, 4)
+    T32 = robot.forward(q.float())
+    assert T32.dtype == torch.float32
+    assert torch.allclose(T32.double(), robot.forward(q), atol=1e-6)
+    qq = torch.full((2, 7), 0.3, dtype=torch.float64, requires_grad=True)
+    robot.forward(qq)[..., :3, 3].sum().backward()
+    assert qq.grad is not None and bool(torch.isfinite(qq.grad).all()) and float(qq.grad.abs().sum()) > 0
+
+
+def test_panda_limits_come_from_the_urdf():
+    lo, hi = rk.robot_from_urdf(example_urdf(PANDA[0]), PANDA[1]).joint_limits
+    assert float(lo[3]) == pytest.approx(-3.0718) and float(hi[3]) == pytest.approx(-0.0698)
+
+
+def test_base_link_and_mobile_mount():
+    path = example_urdf(UR5[0])
+    arm = rk.robot_from_urdf(path, "tool0", base_link="base_link")
+    mobile = rk.robot_from_urdf(path, "tool0", base_link="base_link", mobile=True, mount_height=0.5)
+    assert mobile.dof == 9 and mobile.joint_names[:3] == ("psi", "x", "y")
+    q = torch.tensor([[math.pi / 2, 1.0, -2.0, 0.1, -0.5, 0.4, 0.2, 0.3, -0.1]], dtype=torch.float64)
+    T_arm = arm.forward(q[:, 3:])
+    expect = T_arm.clone()
+    Rz90 = torch.tensor([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]], dtype=torch.float64)
+    expect[:, :3, :3] = Rz90 @ T_arm[:, :3, :3]
+    p = T_arm[0, :3, 3]
+    expect[0, :3, 3] = torch.tensor([1.0 - float(p[1]), -2.0 + float(p[0]), 0.5 + float(p[2])],
+                                    dtype=torch.float64)
+    assert torch.allclose(mobile.forward(q), expect, atol=1e-12)
+
+
+def test_bad_urdf_input_is_a_clear_error(tmp_path):
+    with pytest.raises(rk.UnknownNameError, match="unknown URDF link 'hand'.*panda_hand"):
+        rk.robot_from_urdf(example_urdf(PANDA[0]), "hand")
+    with pytest.raises(rk.InvalidInputError, match="cannot be read"):
+        rk.robot_from_urdf(tmp_path / "missing.urdf", "tool0")
+    bad = tmp_path / "bad.urdf"
+    bad.write_text("<robot name='x'><link name='a'/>")
+    with pytest.raises(rk.InvalidInputError, match="not a readable URDF"):
+        rk.robot_from_urdf(bad, "a")
+
+
+def test_urdf_scenario_round_trips_through_its_name_and_checks_fk_targets():
+    spec = urdf_spec(example_urdf(UR5[0]), "tool0", mobile=True)
+    scn = rk.scenario(spec)
+    assert isinstance(scn, ReachScenario) and scn.name == spec and scn.out_dim == 9
+    assert scn.periodic[0] and not any(scn.periodic[1:3])  # ψ wraps, x and y do not
+    T, q = scn.sample_labelled(64, seed=1, dtype=torch.float64)
+    res = scn.check(q, T)
+    assert bool(res.ok.all()) and float(res.position_error.max()) < 1e-12
+    # and fails a configuration that misses by 2 mm
+    miss = scn.check(q, T @ rk.kinematics.translation(torch.tensor([0.002, 0.0, 0.0],
+                                                                   dtype=torch.float64)))
+    assert not bool(miss.ok.any())
+    assert scn.features(T).shape == (64, scn.feature_dim) == (64, 9)
+    with pytest.raises(rk.InvalidInputError, match="unknown option"):
+        rk.scenario(spec + "#wheels")
+
+
+def test_refinement_on_the_panda_reaches_1e_5_m_and_keeps_limits():
+    scn = rk.scenario(urdf_spec(example_urdf(PANDA[0]), PANDA[1]))
+    T, q = scn.sample_labelled(200, seed=2, dtype=torch.float64)
+    g = torch.Generator().manual_seed(3)
+    start = (q + 0.05 * torch.randn(q.shape, generator=g, dtype=torch.float64)).clamp(scn.lower, scn.upper)
+    out = refine(scn, start, T, iterations=10)
+    res = scn.check(out, T)
+    assert bool(res.in_limits.all())
+    tight = (res.position_error <= 1e-5) & (res.rotation_error <= math.radians(0.01))
+    assert float(tight.double().mean()) >= 0.95
+
+
+def test_cli_train_on_a_urdf_then_evaluate(tmp_path, capsys):
+    run = tmp_path / "ur5"
+    assert main(["train", "--urdf", str(example_urdf(UR5[0])), "--end-link", "tool0", "--epochs", "1",
+                 "--n-train", "512", "--n-eval", "64", "--hidden", "16", "--out", str(run),
+                 "--no-progress"]) == 0
+    assert "trained robkinet on urdf:" in capsys.readouterr().out
+    assert main(["evaluate", str(run), "--n", "50"]) == 0
+    assert "rotation error (deg)" in capsys.readouterr().out
+    assert main(["train", "--urdf", str(example_urdf(UR5[0])), "--out", str(tmp_path / "x")]) == 2
+    assert "--urdf and --end-link go together" in capsys.readouterr().err
