@@ -109,14 +109,15 @@ def test_urdf_scenario_round_trips_through_its_name_and_checks_fk_targets():
 
 def test_refinement_on_the_panda_reaches_1e_5_m_and_keeps_limits():
     scn = rk.scenario(urdf_spec(example_urdf(PANDA[0]), PANDA[1]))
-    T, q = scn.sample_labelled(200, seed=2, dtype=torch.float64)
+    T, q = scn.sample_labelled(400, seed=2, dtype=torch.float64)
     g = torch.Generator().manual_seed(3)
-    start = (q + 0.05 * torch.randn(q.shape, generator=g, dtype=torch.float64)).clamp(scn.lower, scn.upper)
+    start = (q + 0.2 * torch.randn(q.shape, generator=g, dtype=torch.float64)).clamp(scn.lower, scn.upper)
     out = refine(scn, start, T, iterations=10)
     res = scn.check(out, T)
     assert bool(res.in_limits.all())
     tight = (res.position_error <= 1e-5) & (res.rotation_error <= math.radians(0.01))
-    assert float(tight.double().mean()) >= 0.95
+    # measured 96.5 %; clamping alone, without freezing the joints held on a limit, gives 89.5 %
+    assert float(tight.double().mean()) >= 0.93
 
 
 def test_cli_train_on_a_urdf_then_evaluate(tmp_path, capsys):

@@ -3,9 +3,10 @@
 The residual is the end effector's pose error ``r(q) = (p(q) − p*, log(R*ᵀ R(q)))`` (metres,
 and the rotation vector of the error in radians); scenarios that leave orientation free
 (``rotation_tolerance is None``, e.g. ``planar2``) use the position rows only. Each iteration
-solves ``(JᵀJ + λI) δ = −Jᵀr`` for every pair at once (``J`` by forward-mode autodiff of the
+solves ``(JᵀJ + λI) δ = −Jᵀr`` for every pair at once (``J`` by autodiff through the
 scenario's own chain, one reverse pass per residual row), projects ``q + δ`` back into the
-constraints — joints clamped to their limits, a joint whose range spans a full turn wrapped
+constraints — joints clamped to their limits (a joint held on a limit that the step pushes further
+out is frozen and the step re-solved without it), a joint whose range spans a full turn wrapped
 into it instead, and for the AMMR the base moved out of the keep-out zone and into the
 workcell (:meth:`~robkinet.scenarios.Workstation.project_base`) — and keeps the step only if it
 lowers ``‖r‖²`` (then ``λ`` shrinks ×10, else it grows ×10, per pair). Everything runs in
@@ -101,6 +102,12 @@ class _FullSpace:
     def from_full(self, q):
         return q if self.lift is None else q[..., : self.scenario.out_dim]
 
+    def blocked(self, q, step, eps: float = 1e-9):
+        """``(n, dof)`` bool: bounded joints on a limit that ``step`` pushes beyond it."""
+        lo, hi = self.chain.limits_like(q)
+        bounded = (hi - lo) < TWO_PI - 1e-9
+        return bounded & (((q <= lo + eps) & (step < 0)) | ((q >= hi - eps) & (step > 0)))
+
     def project(self, q):
         lo, hi = self.chain.limits_like(q)
         turn = (hi - lo) >= TWO_PI - 1e-9
@@ -139,6 +146,12 @@ def refine(scenario, configs, targets, iterations: int = 10, damping: float = 1e
     return space.from_full(q).to(dtype).reshape(*batch, scenario.out_dim)
 
 
+def _step(J, r, lam, eye):
+    """Damped least-squares step ``−(JᵀJ + λI)⁻¹ Jᵀ r`` for every pair: ``(n, dof)``."""
+    Jt = J.transpose(-1, -2)
+    return torch.linalg.solve(Jt @ J + lam[:, None, None] * eye, -(Jt @ r[..., None]))[..., 0]
+
+
 def _lm(space, q, T, iterations, damping, position_tol, rotation_tol):
     """LM on the pairs not yet within tolerance (the active set shrinks as pairs converge):
     per iteration one FK of the trial step, and one Jacobian where the step was accepted."""
@@ -155,8 +168,12 @@ def _lm(space, q, T, iterations, damping, position_tol, rotation_tol):
         if act.numel() == 0:
             break
         qa, ra, Ja, la = q[act], r[act], J[act], lam[act]
-        Jt = Ja.transpose(-1, -2)
-        step = torch.linalg.solve(Jt @ Ja + la[:, None, None] * eye, -(Jt @ ra[..., None]))[..., 0]
+        step = _step(Ja, ra, la, eye)
+        # a joint on a limit that the step pushes further out is frozen and the step re-solved
+        # without it, so the other joints take over (else the clamp stalls the whole step)
+        blocked = space.blocked(qa, step)
+        if bool(blocked.any()):
+            step = torch.where(blocked, 0.0, _step(Ja * (~blocked)[:, None, :], ra, la, eye))
         q_new = space.project(qa + step)
         r_new = pose_residual(chain._forward(q_new), T[act], rot)
         accept = (r_new * r_new).sum(-1) < (ra * ra).sum(-1)
