@@ -15,7 +15,7 @@ $(VENV)/.stamp-base: pyproject.toml
 	touch $@
 
 $(VENV)/.stamp-dev: $(VENV)/.stamp-base
-	$(PY) -m pip install -q -e ".[dev,plot,rl,export,urdf]"
+	$(PY) -m pip install -q -e ".[dev,plot,rl,export,urdf,tune]"
 	touch $@
 
 venv: $(VENV)/.stamp-base

@@ -146,6 +146,26 @@ def cmd_reproduce(args) -> int:
     return 0
 
 
+def cmd_tune(args) -> int:
+    from .experiments.tuning import BEST, TRIALS, run_search
+
+    res = run_search(args.scenario, args.method, args.budget, args.out, address=args.address,
+                     num_samples=args.num_samples, num_cpus=args.num_cpus, metric=args.metric,
+                     max_failures=args.max_failures, progress=not args.no_progress)
+    print((res.out / f"{TRIALS}.md").read_text(), end="")
+    if not res.complete:
+        ended = sum(r["status"] != "unfinished" for r in res.rows)
+        print(f"robkinet: search interrupted ({ended} of {len(res.rows)} trials ended); run the same "
+              "command again to resume it", file=sys.stderr)
+        return 130
+    if res.best is None:
+        print(f"robkinet: error: every trial failed; see {res.out / TRIALS}.md", file=sys.stderr)
+        return 1
+    print(f"wrote {res.out / TRIALS}.csv, .md and {res.out / BEST}; reproduce the winner with "
+          f"`robkinet train --config {res.out / BEST} --out DIR`")
+    return 0
+
+
 def cmd_demo(args) -> int:
     from .demo import run_demo
 
@@ -220,6 +240,24 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", default="results", help="output directory [results]")
     r.add_argument("--no-progress", action="store_true", help="no progress bars")
     r.set_defaults(fn=cmd_reproduce)
+
+    u = sub.add_parser("tune", help="hyperparameter search with Ray Tune (needs robkinet[tune])",
+                       description="Search MLP structure x learning rate x batch size (the paper's "
+                       "3 x 6 x 8 grid at --budget full) with Ray Tune; ASHA stops poor trials early. "
+                       "Writes trials.csv/.md and best.json (for `train --config`) into --out; "
+                       "the same command on an existing --out resumes the search.")
+    u.add_argument("--scenario", default="planar2", help="scenario [planar2]")
+    u.add_argument("--method", default="robkinet", help="ann | ddpg | robkinet [robkinet]")
+    u.add_argument("--budget", default="full", help="smoke | full [full]")
+    u.add_argument("--out", required=True, help="output directory (shared storage on a cluster)")
+    u.add_argument("--address", help="a running Ray cluster, e.g. HEAD_IP:6379 [start Ray locally]")
+    u.add_argument("--num-samples", type=int, help="search K distinct grid points drawn with "
+                   "seed 0 [the whole grid]")
+    u.add_argument("--num-cpus", type=int, help="CPUs of the local Ray, one per trial [all]")
+    u.add_argument("--metric", default="drp", help="drp | accuracy: the winner's last value [drp]")
+    u.add_argument("--max-failures", type=int, default=1, help="retries of a crashed trial [1]")
+    u.add_argument("--no-progress", action="store_true", help="no Ray status tables")
+    u.set_defaults(fn=cmd_tune)
 
     d = sub.add_parser("demo", help="train RobKiNet on planar2 and write a report (~2 min)",
                        description="Train RobKiNet on the 2-DOF arm, evaluate it on 2,000 "

@@ -125,7 +125,7 @@ def _differs(a: TrainConfig, b: TrainConfig) -> str:
 
 def fit(sampler, scenario: Scenario, config: TrainConfig, *, out_dir: str | Path | None = None,
         resume: bool = False, overwrite: bool = False, progress: bool = True,
-        on_step=None, on_epoch=None, stop_after: int | None = None,
+        on_step=None, on_epoch=None, on_metrics=None, stop_after: int | None = None,
         stop_at_drp: float | None = None) -> list[dict]:
     """Train ``sampler`` on ``scenario``; returns the history (one dict per epoch, 0 = untrained).
 
@@ -136,6 +136,8 @@ def fit(sampler, scenario: Scenario, config: TrainConfig, *, out_dir: str | Path
         progress: show a progress bar on stderr.
         on_step: ``on_step(module)`` after each backward pass (gradient statistics).
         on_epoch: ``on_epoch(epoch, sampler)`` after each epoch's evaluation (figures).
+        on_metrics: ``on_metrics(row)`` with the epoch's history row, once its checkpoint is
+            written (reporting to a tuner that may stop the run there).
         stop_after: end after this epoch although ``config.epochs`` is larger (the schedule
             stays the full run's; ``resume`` later continues it). No ``model.ckpt`` then.
         stop_at_drp: likewise end after the first epoch whose DRP reaches this fraction
@@ -208,6 +210,8 @@ def fit(sampler, scenario: Scenario, config: TrainConfig, *, out_dir: str | Path
                 "sampler": sampler.state_dict(), "history": history,
                 "rng": {"shuffle": shuffle.get_state(), "torch": torch.get_rng_state()},
             })
+        if on_metrics is not None:
+            on_metrics(history[-1])
         if epoch == last_epoch:
             break
     bar.close()
