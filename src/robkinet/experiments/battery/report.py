@@ -1,0 +1,143 @@
+"""``robkinet reproduce tasks``: run the tasks over randomised episodes, write ``tasks.json``,
+``tasks.md`` and the figures."""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+from ...checkpoint import atomic_write_bytes, atomic_write_json
+from ...errors import InvalidInputError, lookup
+from .tasks import TASKS, TaskConfig, load_sampler, make_episode, run_episode, summarize
+
+__all__ = ["TASK_EPISODES", "run_task", "reproduce_tasks", "tasks_markdown", "write_rows", "cli_tasks"]
+
+#: episodes per task for each budget (DESIGN: >= 100 at the full budget)
+TASK_EPISODES = {"smoke": 3, "full": 100}
+EPISODE_SEED = 7_000_000  #: episode i of task t uses seed EPISODE_SEED + 1000·t + i
+
+
+def run_task(task: str, cfg: TaskConfig, sampler=None, sampler_name: str | None = None,
+             progress: bool = False) -> tuple[dict, list]:
+    """Run ``cfg.episodes`` episodes of ``task``; returns ``(row, [(episode, record), ...])``.
+    Episode i is drawn from its own seed, the same in both perception modes."""
+    if sampler is None:
+        sampler, sampler_name = load_sampler(cfg.arm)
+    use_wbc = cfg.arm != "ik" and sampler_name == "ammr-wbc"
+    t_index = TASKS.index(task)
+    runs = []
+    for i in range(cfg.episodes):
+        g = torch.Generator().manual_seed(cfg.seed + EPISODE_SEED + 1000 * t_index + i)
+        ep = make_episode(task, g)
+        runs.append((ep, run_episode(ep, sampler, cfg, g, use_wbc_arm=use_wbc)))
+        if progress:
+            print(f"\r{task} ({'relative' if cfg.relative_perception else 'measured'}): "
+                  f"{i + 1}/{cfg.episodes}", end="", file=sys.stderr, flush=True)
+    if progress:
+        print(file=sys.stderr)
+    arm = "WBC-guided closed-form IK" if use_wbc else "closed-form IK"
+    return summarize(task, [r for _, r in runs], cfg, sampler_name, arm), runs
+
+
+def _key(row):
+    return (row["task"], row["mode"])
+
+
+def write_rows(out: Path, rows: list[dict]) -> Path:
+    """Merge ``rows`` into ``out/tasks.json`` (replacing rows of the same task and mode) and
+    rewrite ``out/tasks.md``."""
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "tasks.json"
+    old = json.loads(path.read_text())["rows"] if path.exists() else []
+    new = {_key(r) for r in rows}
+    merged = [r for r in old if _key(r) not in new] + rows
+    merged.sort(key=lambda r: (r["task"], r["mode"] != "relative-perception"))
+    atomic_write_json(path, {"rows": merged})
+    atomic_write_bytes(out / "tasks.md", tasks_markdown(merged).encode())
+    return path
+
+
+def _causes(d: dict) -> str:
+    parts = [f"{k} {v}" for k, v in d.items() if v]
+    return ", ".join(parts) if parts else "none"
+
+
+def tasks_markdown(rows: list[dict]) -> str:
+    out = ["| task | arm aimed by | episodes | bolts | completion | bolts done | base moves / episode "
+           "| base travel / episode | decision ms / bolt | failed bolts by cause | recovered by retry "
+           "| sampler's base as-is |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        mode = ("camera, bolt relative to the robot" if r["relative_perception"]
+                else "measured base (no camera)")
+        out.append(
+            f"| {r['task']} | {mode} | {r['episodes']} | {r['bolts']} | "
+            f"{100 * r['completion_rate']:.2f} % | {100 * r['bolt_success_rate']:.2f} % | "
+            f"{r['base_moves']:.2f} | {r['base_travel_m']:.2f} m | {r['decision_ms_per_bolt']:.1f} | "
+            f"{_causes(r['failures_by_cause'])} | {_causes(r['recovered_by_cause'])} | "
+            f"{100 * r['base_sources']['sampler']:.1f} % |")
+    if rows:
+        r = rows[0]
+        c = r["config"]
+        out.append("")
+        out.append(f"Sampler: `{r['sampler']}` (shipped weights), arm: {r['arm']}; paper (real "
+                   f"robot, three tasks): {100 * r['paper_completion_rate']:.2f} % completion. Base "
+                   f"lands σ = {100 * c['drive_sigma']:g} cm / {c['drive_yaw_sigma_deg']:g}° off its "
+                   f"command; localisation σ = {100 * c['loc_sigma']:g} cm / "
+                   f"{c['loc_yaw_sigma_deg']:g}°; camera σ = {1000 * c['perception_sigma']:g} mm / "
+                   f"{c['perception_rot_sigma_deg']:g}°; success = 1 mm and 1° at the true base, "
+                   f"joints in limits, base outside keep-out, no arm–pack collision.")
+    t3 = [r for r in rows if r["task"] == "task3" and "area_path_m" in r]
+    if t3:
+        r = t3[0]
+        out.append(f"Task 3 area order (start → pack centres, mean over episodes): "
+                   f"{r['area_path_m']:.2f} m ordered vs {r['area_path_given_order_m']:.2f} m in "
+                   f"the order the packs were generated.")
+    return "\n".join(out) + "\n"
+
+
+def reproduce_tasks(out: Path, budget: str = "full", episodes: int | None = None,
+                    modes: tuple[bool, ...] = (True, False), tasks: tuple[str, ...] = TASKS,
+                    figures: bool = True, progress: bool = True, **config) -> list[dict]:
+    """Run ``tasks`` in each perception mode of ``modes`` (True: relative perception), write
+    ``out/tasks.json``, ``out/tasks.md`` and (``figures``) ``out/figures/tasks_*``; returns the
+    rows. ``config`` overrides :class:`TaskConfig` fields."""
+    n = lookup("budget", TASK_EPISODES, budget) if episodes is None else int(episodes)
+    for t in tasks:
+        lookup("task", dict.fromkeys(TASKS), t)
+    if not modes:
+        raise InvalidInputError("modes: expected at least one perception mode")
+    sampler, name = load_sampler(config.get("arm", "auto"))
+    rows, written = [], []
+    for mode in modes:
+        cfg = TaskConfig(**{**config, "episodes": n, "relative_perception": bool(mode)})
+        for t in tasks:
+            t0 = time.perf_counter()
+            row, runs = run_task(t, cfg, sampler, name, progress=progress)
+            row["budget"] = budget if episodes is None else f"{episodes} episodes"
+            row["wall_seconds"] = time.perf_counter() - t0
+            rows.append(row)
+            if figures and mode == modes[0]:
+                from .figures import task_figures
+
+                written += task_figures(t, runs, out / "figures", cfg)
+    write_rows(out, rows)
+    for p in written:
+        print(f"wrote {p}")
+    return rows
+
+
+def cli_tasks(args, out: Path) -> int:
+    """``robkinet reproduce tasks``: the CLI's arguments → :func:`reproduce_tasks`."""
+    if args.episodes is not None and args.episodes < 1:
+        raise InvalidInputError(f"--episodes: expected >= 1, got {args.episodes}")
+    modes = (True, False) if args.relative_perception is None else (bool(args.relative_perception),)
+    rows = reproduce_tasks(out, budget=args.budget, episodes=args.episodes, modes=modes,
+                           tasks=tuple(args.tasks or TASKS), progress=not args.no_progress)
+    print((out / "tasks.md").read_text(), end="")
+    print(f"wrote {out / 'tasks.json'} and {out / 'tasks.md'} ({len(rows)} rows)")
+    return 0
