@@ -1,6 +1,7 @@
 import json
 
 import pytest
+import torch
 
 import robkinet as rk
 from robkinet.cli import HELD_OUT_SEED
@@ -25,8 +26,12 @@ def test_ammr_dc_shipped_sampler_answers_bases():
     s = rk.pretrained("ammr-dc")
     T = s.scenario.sample_targets(300, seed=HELD_OUT_SEED)
     configs, ok = s.sample(T)
-    assert configs.shape == (300, 3) and float(ok.float().mean()) >= 0.95
+    assert configs.shape == (300, 3) and float(ok.float().mean()) >= 0.995
     assert bool(s.scenario.ws.base_ok(configs[ok, 1:3]).all())
+    # two heads: two alternative bases per bolt, best first
+    both, ok2 = s.sample(T, n=2)
+    assert both.shape == (300, 2, 3) and torch.equal(both[:, 0], configs)
+    assert float(ok2[:, 1].float().mean()) > 0.9
 
 
 def test_unknown_pretrained_lists_the_shipped_ones():
