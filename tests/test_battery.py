@@ -221,6 +221,35 @@ def test_measured_base_misses_unless_localisation_is_perfect(dc):
     assert run_episode(ep, dc, TaskConfig(), torch.Generator().manual_seed(0))["completed"]
 
 
+class _FakeSampler:
+    """Wraps the DC sampler as a whole-body one (base + the best IK branch's arm) or as a
+    two-head one whose first head is useless (a base in the middle of the pack)."""
+
+    def __init__(self, dc, kind):
+        self.dc, self.kind = dc, kind
+        self.config = TaskConfig() if kind == "wbc" else type("C", (), {"heads": 2})()
+
+    def sample(self, targets, n=None):
+        base, ok = self.dc.sample(targets)
+        if self.kind == "wbc":
+            q, _, _, _ = self.dc.scenario.best_branch(base.double(), targets.double())
+            return torch.cat([base.double(), q], -1), ok
+        assert n == 2
+        bad = torch.zeros_like(base)
+        return torch.stack([bad, base], 1), torch.stack([torch.zeros_like(ok), ok], 1)
+
+
+def test_whole_body_and_multi_head_samplers_plug_in(dc):
+    g = torch.Generator().manual_seed(4)
+    ep = make_episode("task2", g)
+    wbc = run_episode(ep, _FakeSampler(dc, "wbc"), TaskConfig(), torch.Generator().manual_seed(0),
+                      use_wbc_arm=True)
+    assert wbc["ok"] >= 0.9 * wbc["bolts"]
+    heads = run_episode(ep, _FakeSampler(dc, "heads"), TaskConfig(),
+                        torch.Generator().manual_seed(0))
+    assert heads["ok"] >= 0.9 * heads["bolts"] and heads["sources"]["sampler"] >= 1
+
+
 def test_task_config_checks_its_fields():
     with pytest.raises(InvalidInputError):
         TaskConfig(loc_sigma=-0.01)

@@ -127,6 +127,10 @@ def cmd_reproduce(args) -> int:
 
     b = budget(args.budget)
     out = Path(args.out)
+    if args.what == "tasks":
+        from .experiments.battery.report import cli_tasks
+
+        return cli_tasks(args, out)
     from .scenarios import scenario
 
     scenario(args.scenario)  # unknown names fail here, before any work
@@ -233,12 +237,19 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Reproduce the paper's Table 1 (epochs to 98 %% DRP), Table 2 "
                        "(sampling accuracy) or figures. Every method is tuned on the same "
                        "learning-rate x batch-size grid first; runs are resumable and reused.")
-    r.add_argument("what", choices=["table1", "table2", "figures"])
+    r.add_argument("what", choices=["table1", "table2", "figures", "tasks"])
     r.add_argument("--scenario", default="planar2", help="scenario [planar2]")
     r.add_argument("--seeds", type=int, default=3, help="seeds for table1 [3]")
     r.add_argument("--budget", default="full", help="smoke | full [full]")
     r.add_argument("--out", default="results", help="output directory [results]")
     r.add_argument("--no-progress", action="store_true", help="no progress bars")
+    r.add_argument("--episodes", type=int, default=None,
+                   help="tasks: episodes per task [smoke 3, full 100]")
+    r.add_argument("--relative-perception", action=argparse.BooleanOptionalAction, default=None,
+                   help="tasks: the arm sees the bolt relative to the robot (the paper) or solves "
+                   "from the measured base [both: on, then off for comparison]")
+    r.add_argument("--tasks", nargs="+", default=None, metavar="TASK",
+                   help="tasks: which of task1 task2 task3 [all]")
     r.set_defaults(fn=cmd_reproduce)
 
     u = sub.add_parser("tune", help="hyperparameter search with Ray Tune (needs robkinet[tune])",

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -47,17 +48,18 @@ def _key(row):
     return (row["task"], row["mode"])
 
 
-def write_rows(out: Path, rows: list[dict]) -> Path:
-    """Merge ``rows`` into ``out/tasks.json`` (replacing rows of the same task and mode) and
-    rewrite ``out/tasks.md``."""
+def write_rows(out: Path, rows: list[dict], sensitivity: list[dict] | None = None) -> Path:
+    """Merge ``rows`` into ``out/tasks.json`` (replacing rows of the same task and mode; a new
+    ``sensitivity`` list replaces the old one) and rewrite ``out/tasks.md``."""
     out.mkdir(parents=True, exist_ok=True)
     path = out / "tasks.json"
-    old = json.loads(path.read_text())["rows"] if path.exists() else []
+    old = json.loads(path.read_text()) if path.exists() else {}
     new = {_key(r) for r in rows}
-    merged = [r for r in old if _key(r) not in new] + rows
+    merged = [r for r in old.get("rows", []) if _key(r) not in new] + rows
     merged.sort(key=lambda r: (r["task"], r["mode"] != "relative-perception"))
-    atomic_write_json(path, {"rows": merged})
-    atomic_write_bytes(out / "tasks.md", tasks_markdown(merged).encode())
+    sweep = sensitivity if sensitivity else old.get("sensitivity", [])
+    atomic_write_json(path, {"rows": merged, "sensitivity": sweep})
+    atomic_write_bytes(out / "tasks.md", tasks_markdown(merged, sweep).encode())
     return path
 
 
@@ -66,10 +68,10 @@ def _causes(d: dict) -> str:
     return ", ".join(parts) if parts else "none"
 
 
-def tasks_markdown(rows: list[dict]) -> str:
+def tasks_markdown(rows: list[dict], sensitivity: list[dict] | None = None) -> str:
     out = ["| task | arm aimed by | episodes | bolts | completion | bolts done | base moves / episode "
-           "| base travel / episode | decision ms / bolt | failed bolts by cause | recovered by retry "
-           "| sampler's base as-is |",
+           "| base travel / episode | decision ms / bolt (sampler) | failed bolts by cause "
+           "| recovered by retry | sampler's base as-is |",
            "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         mode = ("camera, bolt relative to the robot" if r["relative_perception"]
@@ -77,7 +79,8 @@ def tasks_markdown(rows: list[dict]) -> str:
         out.append(
             f"| {r['task']} | {mode} | {r['episodes']} | {r['bolts']} | "
             f"{100 * r['completion_rate']:.2f} % | {100 * r['bolt_success_rate']:.2f} % | "
-            f"{r['base_moves']:.2f} | {r['base_travel_m']:.2f} m | {r['decision_ms_per_bolt']:.1f} | "
+            f"{r['base_moves']:.2f} | {r['base_travel_m']:.2f} m | {r['decision_ms_per_bolt']:.1f} "
+            f"({r.get('sampler_ms_per_bolt', float('nan')):.1f}) | "
             f"{_causes(r['failures_by_cause'])} | {_causes(r['recovered_by_cause'])} | "
             f"{100 * r['base_sources']['sampler']:.1f} % |")
     if rows:
@@ -97,15 +100,29 @@ def tasks_markdown(rows: list[dict]) -> str:
         out.append(f"Task 3 area order (start → pack centres, mean over episodes): "
                    f"{r['area_path_m']:.2f} m ordered vs {r['area_path_given_order_m']:.2f} m in "
                    f"the order the packs were generated.")
+    if sensitivity:
+        out += ["", "Task 1 against the noise that decides it (completion over "
+                f"{sensitivity[0]['episodes']} episodes):", "",
+                "| arm aimed by | localisation σ | camera σ | completion | failed bolts by cause |",
+                "|---|---|---|---|---|"]
+        for r in sensitivity:
+            rel = r["mode"] == "relative-perception"
+            out.append(f"| {'camera (relative)' if rel else 'measured base'} | "
+                       f"{1000 * r['loc_sigma']:g} mm / {r['loc_yaw_sigma_deg']:g}° | "
+                       f"{1000 * r['perception_sigma']:g} mm / {r['perception_rot_sigma_deg']:g}° | "
+                       f"{100 * r['completion_rate']:.2f} % | {_causes(r['failures_by_cause'])} |")
     return "\n".join(out) + "\n"
 
 
 def reproduce_tasks(out: Path, budget: str = "full", episodes: int | None = None,
                     modes: tuple[bool, ...] = (True, False), tasks: tuple[str, ...] = TASKS,
-                    figures: bool = True, progress: bool = True, **config) -> list[dict]:
+                    figures: bool = True, sensitivity: bool = True, progress: bool = True,
+                    **config) -> list[dict]:
     """Run ``tasks`` in each perception mode of ``modes`` (True: relative perception), write
-    ``out/tasks.json``, ``out/tasks.md`` and (``figures``) ``out/figures/tasks_*``; returns the
-    rows. ``config`` overrides :class:`TaskConfig` fields."""
+    ``out/tasks.json``, ``out/tasks.md`` and (``figures``, from the relative-perception runs)
+    ``out/figures/tasks_*``; with ``sensitivity`` and ``task1`` among the tasks, also Task 1's
+    noise sweeps (:func:`sensitivity_rows`). Returns the rows. ``config`` overrides
+    :class:`TaskConfig` fields."""
     n = lookup("budget", TASK_EPISODES, budget) if episodes is None else int(episodes)
     for t in tasks:
         lookup("task", dict.fromkeys(TASKS), t)
@@ -113,22 +130,52 @@ def reproduce_tasks(out: Path, budget: str = "full", episodes: int | None = None
         raise InvalidInputError("modes: expected at least one perception mode")
     sampler, name = load_sampler(config.get("arm", "auto"))
     rows, written = [], []
+    label = budget if episodes is None else f"{episodes} episodes"
     for mode in modes:
         cfg = TaskConfig(**{**config, "episodes": n, "relative_perception": bool(mode)})
         for t in tasks:
             t0 = time.perf_counter()
             row, runs = run_task(t, cfg, sampler, name, progress=progress)
-            row["budget"] = budget if episodes is None else f"{episodes} episodes"
-            row["wall_seconds"] = time.perf_counter() - t0
+            row.update(budget=label, wall_seconds=time.perf_counter() - t0,
+                       load_average=os.getloadavg()[0])
             rows.append(row)
-            if figures and mode == modes[0]:
+            if figures and mode:  # pictures of the paper's pipeline
                 from .figures import task_figures
 
                 written += task_figures(t, runs, out / "figures", cfg)
-    write_rows(out, rows)
+    sweep = []
+    if sensitivity and "task1" in tasks:
+        sweep = sensitivity_rows(sampler, name, n, config, progress)
+    write_rows(out, rows, sweep)
     for p in written:
         print(f"wrote {p}")
     return rows
+
+
+#: Task 1 sweeps: localisation σ (m) with the arm solved from the measured base (yaw σ 0.5° per
+#: cm), and camera σ (m) with relative perception (rotation σ 0.1° per mm)
+LOC_SIGMAS = (0.0001, 0.0003, 0.001, 0.003, 0.01)
+CAMERA_SIGMAS = (0.0001, 0.0003, 0.0005, 0.001)
+
+
+def sensitivity_rows(sampler, name: str, episodes: int, config: dict, progress: bool) -> list[dict]:
+    """Task 1 completion against the noise that decides it in each mode (module constants)."""
+    out = []
+    settings = ([dict(relative_perception=False, loc_sigma=s, loc_yaw_sigma_deg=50 * s)
+                 for s in LOC_SIGMAS]
+                + [dict(relative_perception=True, perception_sigma=s,
+                        perception_rot_sigma_deg=100 * s) for s in CAMERA_SIGMAS])
+    for change in settings:
+        cfg = TaskConfig(**{**config, **change, "episodes": episodes})
+        row, _ = run_task("task1", cfg, sampler, name, progress=progress)
+        out.append({"task": "task1", "mode": row["mode"], "episodes": episodes,
+                    "loc_sigma": cfg.loc_sigma, "loc_yaw_sigma_deg": cfg.loc_yaw_sigma_deg,
+                    "perception_sigma": cfg.perception_sigma,
+                    "perception_rot_sigma_deg": cfg.perception_rot_sigma_deg,
+                    "completion_rate": row["completion_rate"],
+                    "failures_by_cause": row["failures_by_cause"],
+                    "recovered_by_cause": row["recovered_by_cause"]})
+    return out
 
 
 def cli_tasks(args, out: Path) -> int:

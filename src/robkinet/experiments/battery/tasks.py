@@ -196,8 +196,8 @@ def run_episode(ep: Episode, sampler, cfg: TaskConfig, generator: torch.Generato
     centres = torch.stack([p.center_xy for p in ep.cell.packs])
     order = order_areas(measured[1:3], centres)
     rec = {"task": ep.task, "bolts": sum(len(b) for b in ep.bolts), "ok": 0, "base_moves": 0,
-           "travel_m": 0.0, "decision_s": 0.0, "failures": Counter(), "recovered": Counter(),
-           "sources": Counter(), "order": order, "layouts": list(ep.layouts),
+           "travel_m": 0.0, "decision_s": 0.0, "sampler_s": 0.0, "failures": Counter(),
+           "recovered": Counter(), "sources": Counter(), "order": order, "layouts": list(ep.layouts),
            "area_path_m": path_length(ep.start[1:3], centres, order),
            "area_path_given_m": path_length(ep.start[1:3], centres, range(len(centres))),
            "stops": [], "outcomes": []}
@@ -205,6 +205,7 @@ def run_episode(ep: Episode, sampler, cfg: TaskConfig, generator: torch.Generato
         T = ep.bolts[k]
         t0 = time.perf_counter()
         net_bases, wbc_arm = planner.network(k, T)
+        rec["sampler_s"] += time.perf_counter() - t0
         cover = planner.coverage(k, T, net_bases) if cfg.grouping == "cover" else None
         rec["decision_s"] += time.perf_counter() - t0
         todo, tries, seen = list(range(len(T))), {}, Counter()
@@ -307,6 +308,7 @@ def summarize(task: str, records: list[dict], cfg: TaskConfig, sampler_name: str
         "base_moves_per_bolt": sum(r["base_moves"] for r in records) / max(1, bolts),
         "base_travel_m": mean("travel_m"),
         "decision_ms_per_bolt": 1e3 * sum(r["decision_s"] for r in records) / max(1, bolts),
+        "sampler_ms_per_bolt": 1e3 * sum(r.get("sampler_s", 0.0) for r in records) / max(1, bolts),
         "failures_by_cause": {c: fails.get(c, 0) for c in CAUSES[1:]},
         "recovered_by_cause": {c: recovered.get(c, 0) for c in CAUSES[1:]},
         "base_sources": {s: sources.get(s, 0) / max(1, moves)
