@@ -261,3 +261,61 @@ def test_ddpg_same_seed_and_resume_are_bit_identical(tmp_path):
     _assert_identical([_no_timing(r) for r in ha], [_no_timing(r) for r in hb])
     _assert_identical(_weights(a), _weights(b))
     _assert_identical(_weights(b), load_checkpoint(tmp_path / MODEL)["model"])
+
+
+# -- bad input through the CLI and config files: one line, exit status 2 ------------------------
+
+@pytest.mark.parametrize("fields, match", [
+    ({"epochs": "ten"}, "epochs: expected an integer, got 'ten'"),
+    ({"lr": None}, "lr: expected a finite number, got None"),
+    ({"hidden": [0, 16]}, "hidden: expected positive layer widths"),
+    ({"hidden": "32"}, "hidden: expected a list of integers"),
+    ({"seed": -1}, "seed: expected an integer in [0, 2**32)"),
+    ({"activation": "swish"}, "activation: unknown value 'swish'"),
+    ({"redraw_targets": "yes"}, "redraw_targets: expected true or false"),
+    ({"device": "gpu"}, "device: 'gpu' is not a torch device"),
+])
+def test_bad_config_files_are_one_line(tmp_path, capsys, fields, match):
+    cfg = tmp_path / "cfg.json"
+    cfg.write_text(json.dumps({"epochs": 1, "n_train": 64, "n_eval": 16, **fields}))
+    _one_line(capsys, ["train", "--config", str(cfg), "--out", str(tmp_path / "run"),
+                       "--no-progress"], match)
+    assert not (tmp_path / "run" / CHECKPOINT).exists()
+
+
+def test_file_system_refusals_are_one_line(tmp_path, capsys, partial_run):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    _one_line(capsys, ["train", "--epochs", "1", "--n-train", "64", "--n-eval", "16",
+                       "--hidden", "8", "--out", str(blocker / "run"), "--no-progress"],
+              "Not a directory")
+    run = tmp_path / "run"
+    shutil.copytree(partial_run, run)
+    _one_line(capsys, ["evaluate", str(run), "--n", "10", "--json", str(tmp_path)],
+              "Is a directory")
+    _one_line(capsys, ["evaluate", str(run), "--n", "0"], "n >= 1")
+
+
+def test_far_targets_are_unreachable_data_not_errors(capsys):
+    for target in (["2.0", "0.0"], ["1e30", "0"], ["5", "3e38"]):
+        assert main(["sample", "--pretrained", "planar2", "--target", *target]) == 1
+        out = capsys.readouterr().out
+        assert "check: FAILED" in out and "position error" in out
+    _one_line(capsys, ["sample", "--pretrained", "planar2", "--target", "1e300", "0"],
+              "beyond the torch.float32 range")
+
+
+def test_python_api_type_errors_are_invalid_input():
+    scn = rk.scenario("planar2")
+    with pytest.raises(rk.InvalidInputError, match="scenario: expected a Scenario"):
+        rk.make_sampler("rs").setup("planar2", rk.TrainConfig())
+    with pytest.raises(rk.InvalidInputError, match="config: expected a TrainConfig"):
+        rk.make_sampler("robkinet").fit(scn, {"epochs": 1})
+    with pytest.raises(rk.InvalidInputError, match="method 'robkinet'.* fit got 'planar2' and 'ann'"):
+        rk.make_sampler("ann").fit(scn, rk.TrainConfig(epochs=1), out_dir="/tmp/robkinet-never")
+    with pytest.raises(rk.InvalidInputError, match="not a UR-type arm"):
+        from robkinet.kinematics.ur_ik import ur_ik
+
+        ur_ik(rk.robot("planar2"), torch.eye(4))
+    with pytest.raises(rk.InvalidInputError, match="run_dir: expected a path"):
+        rk.load_run(None)

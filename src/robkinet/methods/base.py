@@ -140,6 +140,9 @@ class Sampler:
         if targets.dim() != 3:
             raise InvalidInputError(f"targets: expected shape (n, 4, 4), got {tuple(targets.shape)}")
         targets = targets.to(device=self.device, dtype=torch.get_default_dtype())
+        if not bool(torch.isfinite(targets).all()):  # finite in float64, not in float32
+            raise InvalidInputError(f"targets: values beyond the {targets.dtype} range the sampler "
+                                    f"works in (|x| > {torch.finfo(targets.dtype).max:.3g})")
         with torch.no_grad():
             if n is not None:
                 cand = self.propose_many(targets, int(n))

@@ -26,6 +26,8 @@ class Planar2(Scenario):
 
     #: network input encodings of a target: ``polar`` (default) or ``xy``
     FEATURES = ("polar", "xy")
+    #: positions beyond this many reaches (per coordinate) are encoded as if at it
+    FAR = 4.0
 
     def __init__(self, features: str = "polar"):
         if features not in self.FEATURES:
@@ -54,8 +56,14 @@ class Planar2(Scenario):
         """``xy``: the position over the reach. ``polar``: that, plus the bearing (cos, sin),
         the distance over the reach and ``sqrt(1 − r/reach)`` — the outer workspace boundary is
         a singularity where the joint angles vary as that square root, so giving it to the
-        network turns the hardest part of the map into a near-linear one."""
-        p = targets[..., :2, 3] / self.reach
+        network turns the hardest part of the map into a near-linear one.
+
+        A position more than ``FAR`` reaches out (unreachable anyway) is pulled in along its
+        bearing to ``FAR``, so that far-away targets (1e20 m in float32) give finite features
+        and an answer that fails the check, not a NaN."""
+        xy = targets[..., :2, 3]
+        pull = (self.FAR * self.reach / xy.abs().amax(-1, keepdim=True)).clamp(max=1.0)
+        p = xy * pull / self.reach  # pull is exactly 1 within FAR reaches
         if self.feature_kind == "xy":
             return p
         r = torch.linalg.vector_norm(p, dim=-1, keepdim=True)
