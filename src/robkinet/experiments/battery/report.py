@@ -71,7 +71,7 @@ def _causes(d: dict) -> str:
 def tasks_markdown(rows: list[dict], sensitivity: list[dict] | None = None) -> str:
     out = ["| task | arm aimed by | episodes | bolts | completion | bolts done | base moves / episode "
            "| base travel / episode | decision ms / bolt (sampler) | failed bolts by cause "
-           "| recovered by retry | sampler's base as-is |",
+           "| recovered by retry | base moves to a sampler base |",
            "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         mode = ("camera, bolt relative to the robot" if r["relative_perception"]
@@ -94,6 +94,16 @@ def tasks_markdown(rows: list[dict], sensitivity: list[dict] | None = None) -> s
                    f"{c['loc_yaw_sigma_deg']:g}°; camera σ = {1000 * c['perception_sigma']:g} mm / "
                    f"{c['perception_rot_sigma_deg']:g}°; success = 1 mm and 1° at the true base, "
                    f"joints in limits, base outside keep-out, no arm–pack collision.")
+    own = [r for r in rows if r.get("sampler_base_serves_own_bolt") is not None]
+    if own:
+        out.append("A *sampler base* is the sampler's answer for some bolt (pushed out to the "
+                   f"{100 * rows[0]['config']['keep_out_margin']:g} cm planning margin when "
+                   "inside it); the rest come from candidates near it or a ring around the bolt "
+                   "(planner docs). The sampler's base for a bolt serves that bolt robustly "
+                   "(margins, drive error, collisions) for "
+                   + ", ".join(f"{r['task']} {100 * r['sampler_base_serves_own_bolt']:.1f} %"
+                               for r in own if r["relative_perception"])
+                   + " of bolts; the collision model and margins are beyond what it was trained on.")
     t3 = [r for r in rows if r["task"] == "task3" and "area_path_m" in r]
     if t3:
         r = t3[0]

@@ -196,7 +196,7 @@ def run_episode(ep: Episode, sampler, cfg: TaskConfig, generator: torch.Generato
     centres = torch.stack([p.center_xy for p in ep.cell.packs])
     order = order_areas(measured[1:3], centres)
     rec = {"task": ep.task, "bolts": sum(len(b) for b in ep.bolts), "ok": 0, "base_moves": 0,
-           "travel_m": 0.0, "decision_s": 0.0, "sampler_s": 0.0, "failures": Counter(),
+           "travel_m": 0.0, "decision_s": 0.0, "sampler_s": 0.0, "own_base_ok": 0, "failures": Counter(),
            "recovered": Counter(), "sources": Counter(), "order": order, "layouts": list(ep.layouts),
            "area_path_m": path_length(ep.start[1:3], centres, order),
            "area_path_given_m": path_length(ep.start[1:3], centres, range(len(centres))),
@@ -207,6 +207,8 @@ def run_episode(ep: Episode, sampler, cfg: TaskConfig, generator: torch.Generato
         net_bases, wbc_arm = planner.network(k, T)
         rec["sampler_s"] += time.perf_counter() - t0
         cover = planner.coverage(k, T, net_bases) if cfg.grouping == "cover" else None
+        if cover is not None:  # bolts whose own sampler base (best head) serves them robustly
+            rec["own_base_ok"] += int(cover[1].diagonal().sum())
         rec["decision_s"] += time.perf_counter() - t0
         todo, tries, seen = list(range(len(T))), {}, Counter()
         while todo:
@@ -313,6 +315,8 @@ def summarize(task: str, records: list[dict], cfg: TaskConfig, sampler_name: str
         "recovered_by_cause": {c: recovered.get(c, 0) for c in CAUSES[1:]},
         "base_sources": {s: sources.get(s, 0) / max(1, moves)
                          for s in ("sampler", "sampler-nearby", "ring")},
+        "sampler_base_serves_own_bolt": (sum(r.get("own_base_ok", 0) for r in records)
+                                         / max(1, bolts) if cfg.grouping == "cover" else None),
         "sampler": sampler_name,
         "arm": arm_name,
         "paper_completion_rate": 0.9733,
