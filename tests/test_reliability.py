@@ -292,8 +292,11 @@ def test_file_system_refusals_are_one_line(tmp_path, capsys, partial_run):
     run = tmp_path / "run"
     shutil.copytree(partial_run, run)
     _one_line(capsys, ["evaluate", str(run), "--n", "10", "--json", str(tmp_path)],
-              "Is a directory")
+              f"Is a directory: {tmp_path}")  # the destination, not the temporary file
+    assert not list(tmp_path.parent.glob(f".{tmp_path.name}.*.tmp"))
     _one_line(capsys, ["evaluate", str(run), "--n", "0"], "n >= 1")
+    _one_line(capsys, ["reproduce", "table1", "--seeds", "0", "--budget", "smoke", "--out",
+                       str(tmp_path / "results")], "seeds: expected an integer >= 1")
 
 
 def test_far_targets_are_unreachable_data_not_errors(capsys):

@@ -305,8 +305,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"robkinet: error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:  # the file system refused: permissions, a full disk, a file for a dir
-        print(f"robkinet: error: {exc.strerror or exc}: {exc.filename or ''}".rstrip(": "),
-              file=sys.stderr)
+        where = exc.filename2 or exc.filename or ""  # os.replace: filename2 is the destination
+        print(f"robkinet: error: {exc.strerror or exc}: {where}".rstrip(": "), file=sys.stderr)
         return 2
     except (MemoryError, RuntimeError) as exc:
         if not _out_of_memory(exc):

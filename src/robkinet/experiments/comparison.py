@@ -17,6 +17,7 @@ from ..methods import make_sampler
 from ..metrics import optimisation_factor
 from ..scenarios import scenario as make_scenario
 from ..training import CHECKPOINT, METRICS, MODEL, evaluate, fit, load_run, summarize
+from ..validation import check_count
 from .budgets import Budget
 
 __all__ = ["PAPER", "tune", "trained_run", "table1", "table2", "TRAINABLE", "ALL_METHODS"]
@@ -95,6 +96,7 @@ def _reached(run: Path, threshold: float) -> bool:
 
 def table1(scn_name: str, seeds: int, b: Budget, out: Path, progress: bool = True) -> list[dict]:
     """Epochs (and steps, samples, seconds) to 98 % DRP per trainable method, mean over seeds."""
+    seeds = check_count(seeds, "seeds", minimum=1)
     rows = []
     for method in TRAINABLE:
         # seed 0 trains to the cap (table 2 uses it); the others stop once they reach 98 % DRP
