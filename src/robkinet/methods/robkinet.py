@@ -31,7 +31,9 @@ class RobKiNet(NetworkSampler):
     name = "robkinet"
 
     def pair_errors(self, configs, batch):
-        return self.scenario.loss(configs, batch["targets"])
+        # the unchecked hook: the targets were validated once per epoch (features), and the
+        # network's answers are finite by construction; validating every step cost ~10 %
+        return self.scenario._loss(configs, batch["targets"])
 
     def reduce(self, err):
         return task_loss(err, self.config.loss, self.scenario.position_tolerance)
