@@ -32,9 +32,10 @@ def test_onnx_and_torchscript_match_pytorch(name, sampler, tmp_path):
     scn = sampler.scenario
     # a batch size other than the 8 used when tracing: the batch axis is dynamic
     T = scn.sample_targets(257, seed=HELD_OUT_SEED, dtype=torch.float32)
-    with torch.no_grad():
-        ref = sampler.propose(T)
-    assert ref.shape == (257, scn.out_dim)
+    heads = sampler.net.heads
+    with torch.no_grad():  # every head's answer (one head: the sampler's own answer)
+        ref = sampler.propose(T) if heads == 1 else sampler.propose_many(T, heads)
+    assert ref.shape == ((257, scn.out_dim) if heads == 1 else (257, heads, scn.out_dim))
 
     onnx_path = export_sampler(sampler, "onnx", tmp_path / f"{name}.onnx")
     sess = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
