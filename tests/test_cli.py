@@ -2,7 +2,7 @@ import pytest
 
 from robkinet.cli import main
 
-VERBS = ["train", "evaluate", "sample", "reproduce", "demo"]
+VERBS = ["train", "evaluate", "sample", "reproduce", "tune", "demo", "export"]
 
 
 @pytest.mark.parametrize("verb", VERBS)

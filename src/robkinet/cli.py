@@ -1,4 +1,5 @@
-"""Command line: ``robkinet train | evaluate | sample | reproduce | demo | export`` (each with ``--help``).
+"""Command line: ``robkinet train | evaluate | sample | reproduce | tune | demo | export`` (each with
+``--help``).
 
 Errors a user can cause are printed as one line (``robkinet: error: …``) with exit status 2.
 """
