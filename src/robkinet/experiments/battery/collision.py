@@ -23,7 +23,7 @@ from ...kinematics import DHChain
 __all__ = ["box_sdf", "capsule_box_distance", "arm_points", "arm_clearance"]
 
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
-_ITERATIONS = 40  # golden-section steps: the bracket shrinks to 0.618**40 ≈ 5e-9 of the segment
+_ITERATIONS = 32  # golden-section steps: the bracket shrinks to 0.618**32 ≈ 2e-7 of the segment
 
 
 def box_sdf(p: torch.Tensor, half: torch.Tensor) -> torch.Tensor:
@@ -45,7 +45,7 @@ def capsule_box_distance(p0: torch.Tensor, p1: torch.Tensor, radius, half: torch
     the gap between the capsule's surface and the box; zero: touching; negative: overlapping, by
     how far the segment's deepest point is inside the box plus the radius.
 
-    Exact up to ~5e-9 of the segment's length: ``t ↦ box_sdf(p0 + t (p1 − p0))`` is convex on
+    Exact up to ~2e-7 of the segment's length: ``t ↦ box_sdf(p0 + t (p1 − p0))`` is convex on
     [0, 1] (a convex function along a line), so golden-section search finds its minimum; the two
     endpoints are compared as well, so a minimum at an end is never missed.
     """

@@ -149,14 +149,13 @@ def reproduce_tasks(out: Path, budget: str = "full", episodes: int | None = None
             row.update(budget=label, wall_seconds=time.perf_counter() - t0,
                        load_average=os.getloadavg()[0])
             rows.append(row)
+            write_rows(out, [row])  # each finished row is kept, even if a later one is cut short
             if figures and mode:  # pictures of the paper's pipeline
                 from .figures import task_figures
 
                 written += task_figures(t, runs, out / "figures", cfg)
-    sweep = []
     if sensitivity and "task1" in tasks:
-        sweep = sensitivity_rows(sampler, name, n, config, progress)
-    write_rows(out, rows, sweep)
+        write_rows(out, [], sensitivity_rows(sampler, name, n, config, progress))
     for p in written:
         print(f"wrote {p}")
     return rows
