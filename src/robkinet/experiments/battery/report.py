@@ -13,6 +13,7 @@ import torch
 
 from ...checkpoint import atomic_write_bytes, atomic_write_json
 from ...errors import InvalidInputError, lookup
+from ...training import git_commit
 from .tasks import TASKS, TaskConfig, load_sampler, make_episode, run_episode, summarize
 
 __all__ = ["TASK_EPISODES", "run_task", "reproduce_tasks", "tasks_markdown", "write_rows", "cli_tasks"]
@@ -147,7 +148,8 @@ def reproduce_tasks(out: Path, budget: str = "full", episodes: int | None = None
             t0 = time.perf_counter()
             row, runs = run_task(t, cfg, sampler, name, progress=progress)
             row.update(budget=label, wall_seconds=time.perf_counter() - t0,
-                       load_average=os.getloadavg()[0])
+                       load_average=os.getloadavg()[0], git_commit=git_commit(),
+                       torch_version=torch.__version__)
             rows.append(row)
             write_rows(out, [row])  # each finished row is kept, even if a later one is cut short
             if figures and mode:  # pictures of the paper's pipeline
