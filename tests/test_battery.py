@@ -219,6 +219,9 @@ def test_measured_base_misses_unless_localisation_is_perfect(dc):
     perfect = TaskConfig(relative_perception=False, loc_sigma=0.0, loc_yaw_sigma_deg=0.0)
     assert run_episode(ep, dc, perfect, torch.Generator().manual_seed(0))["completed"]
     assert run_episode(ep, dc, TaskConfig(), torch.Generator().manual_seed(0))["completed"]
+    blurry = TaskConfig(perception_sigma=0.005)  # a 5 mm camera cannot meet 1 mm
+    assert dict(run_episode(ep, dc, blurry, torch.Generator().manual_seed(0))["failures"]) == {
+        "tolerance": 1}
 
 
 class _FakeSampler:

@@ -171,9 +171,10 @@ def _noisy(base, sigma, yaw_sigma_deg, g):
     return out
 
 
-def _perceived(T_world_mount, T_bolt, sigma, rot_sigma_deg, g):
-    """The bolt as the arm's camera sees it, mapped back to the world through the *true* mount:
-    exact when both sigmas are 0."""
+def _perceived(T_bolt, sigma, rot_sigma_deg, g):
+    """The bolt as the arm's camera sees it, in the world through the *true* base (so the base's
+    localisation error does not enter): off by ``sigma`` per axis and ``rot_sigma_deg`` about
+    each axis, both in the bolt's own frame; exact when both are 0."""
     if sigma == 0 and rot_sigma_deg == 0:
         return T_bolt
     w = torch.randn(3, generator=g, dtype=_F64) * math.radians(rot_sigma_deg)
@@ -181,7 +182,7 @@ def _perceived(T_world_mount, T_bolt, sigma, rot_sigma_deg, g):
     K[0, 1], K[0, 2], K[1, 2] = -w[2], w[1], -w[0]
     K = K - K.T
     dT = make_transform(torch.linalg.matrix_exp(K), torch.randn(3, generator=g, dtype=_F64) * sigma)
-    return T_world_mount @ dT @ torch.linalg.inv(T_world_mount) @ T_bolt
+    return T_bolt @ dT
 
 
 def run_episode(ep: Episode, sampler, cfg: TaskConfig, generator: torch.Generator,
@@ -267,8 +268,7 @@ def _do_bolt(arm: ArmModel, cfg: TaskConfig, g, pack: int, T_bolt, true, measure
         t0 = time.perf_counter()
         if cfg.relative_perception:  # the IK sees the bolt in the robot's own (true) frame
             belief = true
-            target = _perceived(arm.robot.mount_pose(true), T_bolt, cfg.perception_sigma,
-                                cfg.perception_rot_sigma_deg, g)
+            target = _perceived(T_bolt, cfg.perception_sigma, cfg.perception_rot_sigma_deg, g)
         else:
             belief, target = measured, T_bolt
         q, plan_code = arm.branches(belief, target).choose(0.0, prefer)
