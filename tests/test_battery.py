@@ -27,7 +27,7 @@ from robkinet.experiments.battery import (
     summarize,
     write_rows,
 )
-from robkinet.experiments.battery.arm import COLLISION, KEEP_OUT, OK, TOLERANCE
+from robkinet.experiments.battery.arm import COLLISION, KEEP_OUT, OK, TOLERANCE, UNREACHABLE
 from robkinet.kinematics import make_transform, rot_x, rot_z
 from robkinet.scenarios import Workstation
 
@@ -169,6 +169,21 @@ def test_planner_pushes_bases_out_of_the_margin(dc):
     pushed = planner.push_out(base, 0)
     assert float(pack.keep_out_clearance(pushed[:, 1:3])[0]) == pytest.approx(0.08, abs=1e-5)
     assert int(planner.arm.base_code(base, 0, 0.08)[0]) == KEEP_OUT
+
+
+def test_a_covered_bolt_is_always_in_the_group(dc, monkeypatch):
+    # re-checking a bolt in another batch shape may land a hair across a tolerance: the plan
+    # must still serve the bolts its coverage counted, or the episode would never progress
+    pack = Pack()
+    planner = BasePlanner(dc, ArmModel(Workcell((pack,))))
+    T = pack.bolts("random:3", torch.Generator().manual_seed(0))
+    bases = torch.tensor([[0.0, 0.0, -1.2]] * 3, dtype=F64)
+    serves = torch.eye(3, dtype=torch.bool)
+    monkeypatch.setattr(planner, "serve_codes", lambda b, T_, p: torch.full(
+        (len(b), len(T_)), UNREACHABLE))
+    plan = planner.plan(0, T, [0, 1, 2], torch.zeros(2, dtype=F64), bases[:, None], {},
+                        (bases, serves))
+    assert len(plan.group) == 1 and plan.base is not None
 
 
 @pytest.mark.parametrize("task", ["task1", "task2", "task3"])

@@ -168,7 +168,12 @@ class BasePlanner:
             if float(counts.max()) > 0:
                 dist = torch.linalg.vector_norm(bases[:, 1:3] - where_xy, dim=-1)
                 i = int(torch.where(counts == counts.max(), -dist, -float("inf")).argmax())
-                return self._group(Plan(bases[i], [], "sampler", failed), T_world_bolt, left, pack)
+                plan = self._group(Plan(bases[i], [], "sampler", failed), T_world_bolt, left, pack)
+                # the fresh bolts the coverage counted are served even where re-checking them in
+                # another batch shape lands a hair across a tolerance (float rounding differs)
+                covered = {b for b in fresh if bool(serves[i, b])}
+                plan.group = [b for b in left if b in covered or (b in plan.group and b not in fresh)]
+                return plan
         while left:
             d = torch.linalg.vector_norm(T_world_bolt[left, :2, 3] - where_xy, dim=-1)
             seed = left[int(d.argmin())]
