@@ -202,6 +202,7 @@ def test_smoke_episode_per_task(dc, task):
         assert 3.0 <= start_dist <= 5.0
     if task == "task3":
         assert len(ep.cell.packs) >= 3 and sorted(rec["order"]) == list(range(len(ep.cell.packs)))
+        assert float(ep.cell.base_clearances(ep.start[1:3], 0)[0]) >= 0.5
         assert rec["area_path_m"] <= rec["area_path_given_m"] + 1e-9
 
 

@@ -28,8 +28,10 @@ error took it out of reach) goes back to the pool and gets another base, up to
 
 **Tasks.** ``task1``: one pack, one bolt, the robot starting 3–5 m away. ``task2``: >= 15 bolts
 on one pack (realistic layouts or random ones), starting 3–5 m away. ``task3``: 3–5 packs
-(areas) on a 14 m × 14 m floor, 3–10 bolts each, visited in the order of
-:func:`~.planner.order_areas`.
+(areas) on a 14 m × 14 m floor, 3–10 bolts each, the robot starting anywhere on the floor
+at least 0.5 m clear of every keep-out zone; the packs are visited in the order of
+:func:`~.planner.order_areas`. Base travel is the straight-line distance between landed poses
+(no path planning around packs).
 """
 
 from __future__ import annotations
@@ -145,9 +147,13 @@ def make_episode(task: str, generator: torch.Generator) -> Episode:
             centres.append(c)
     packs = tuple(_random_pack(g, *c) for c in centres)
     layouts = tuple(_pick(g, TASK3_LAYOUTS) for _ in packs)
-    start = torch.tensor([_u(g, -math.pi, math.pi), _u(g, -7, 7), _u(g, -7, 7)], dtype=_F64)
+    cell = Workcell(packs)
+    while True:  # the robot starts on the floor, at least 0.5 m clear of every keep-out zone
+        start = torch.tensor([_u(g, -math.pi, math.pi), _u(g, -7, 7), _u(g, -7, 7)], dtype=_F64)
+        if float(cell.base_clearances(start[1:3], 0)[0]) >= 0.5:
+            break
     bolts = tuple(p.bolts(lay, g) for p, lay in zip(packs, layouts, strict=True))
-    return Episode(task, Workcell(packs), bolts, start, layouts)
+    return Episode(task, cell, bolts, start, layouts)
 
 
 def load_sampler(arm: str = "auto"):
