@@ -214,6 +214,18 @@ def _one_bolt_episode(pack: Pack, xy, top=None) -> Episode:
                    ("custom",))
 
 
+def test_every_full_budget_episode_can_be_drawn():
+    # the full run draws these 300 episodes; a rejection loop that can get stuck (task 3 once
+    # placed packs that left no room for the last one) would hang it
+    from robkinet.experiments.battery.report import EPISODE_SEED, TASK_EPISODES
+
+    for t, task in enumerate(("task1", "task2", "task3")):
+        for i in range(TASK_EPISODES["full"]):
+            ep = make_episode(task, torch.Generator().manual_seed(EPISODE_SEED + 1000 * t + i))
+            centres = torch.stack([p.center_xy for p in ep.cell.packs])
+            assert bool((torch.pdist(centres) >= 5.5).all()) if len(centres) > 1 else True
+
+
 def test_unreachable_bolt_is_failed_with_its_reason(dc):
     huge = Pack(workstation=Workstation(pack_size=(6.0, 6.0), cell_radius=6.0))
     rec = run_episode(_one_bolt_episode(huge, (0.0, 0.0)), dc, TaskConfig(),

@@ -141,10 +141,15 @@ def make_episode(task: str, generator: torch.Generator) -> Episode:
                        _start_near(g, pack.center_xy), (layout,))
     n_packs = 3 + int(torch.randint(3, (), generator=g))
     centres: list[tuple[float, float]] = []
+    misses = 0
     while len(centres) < n_packs:  # packs at least 5.5 m apart: workcells do not overlap
         c = (_u(g, -7, 7), _u(g, -7, 7))
         if all(math.dist(c, o) >= 5.5 for o in centres):
             centres.append(c)
+        else:
+            misses += 1
+            if misses > 200:  # the first packs leave no room for the rest: place all anew
+                centres, misses = [], 0
     packs = tuple(_random_pack(g, *c) for c in centres)
     layouts = tuple(_pick(g, TASK3_LAYOUTS) for _ in packs)
     cell = Workcell(packs)
