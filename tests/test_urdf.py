@@ -88,6 +88,10 @@ def test_bad_urdf_input_is_a_clear_error(tmp_path):
     bad.write_text("<robot name='x'><link name='a'/>")
     with pytest.raises(rk.InvalidInputError, match="not a readable URDF"):
         rk.robot_from_urdf(bad, "a")
+    with pytest.raises(rk.InvalidInputError, match="path: expected a URDF file path, got NoneType"):
+        rk.robot_from_urdf(None, "a")
+    with pytest.raises(rk.InvalidInputError, match="end_link: expected a link name"):
+        rk.robot_from_urdf(example_urdf(PANDA[0]), 7)
 
 
 def test_urdf_scenario_round_trips_through_its_name_and_checks_fk_targets():

@@ -141,6 +141,13 @@ def robot_from_urdf(path: str | Path, end_link: str, base_link: str | None = Non
     (``q = (ψ, x, y, q_arm...)``, :class:`~robkinet.kinematics.MobileBaseArm`), whose limits
     ``base_limits = (lower, upper)`` default to the AMMR's (ψ a full turn, x, y in ±2.5 m).
     """
+    import os
+
+    if not isinstance(path, str | os.PathLike):
+        raise InvalidInputError(f"path: expected a URDF file path, got {type(path).__name__}")
+    for name, value in (("end_link", end_link), ("base_link", base_link)):
+        if value is not None and not isinstance(value, str):
+            raise InvalidInputError(f"{name}: expected a link name, got {type(value).__name__}")
     arm = UrdfChain(path, end_link, base_link)
     if not mobile:
         return arm
