@@ -20,6 +20,18 @@ def test_smoke_tables_and_figures(tmp_path, capsys):
         assert r["scenario"] == "planar2" and len(r["epochs_to_98_drp"]["per_seed"]) == 2
         assert set(r["epochs_to_98_drp"]) == {"mean", "per_seed"}
         assert {"steps_to_98_drp", "samples_to_98_drp", "seconds_to_98_drp"} <= set(r)
+    # a third seed with --skip-after-miss: trained only for methods whose seed 0 reached 98 %
+    assert main(["reproduce", "table1", "--seeds", "3", "--skip-after-miss", "--budget", "smoke",
+                 "--out", str(out), "--no-progress"]) == 0
+    t1b = {r["method"]: r for r in json.loads((out / "table1.json").read_text())["rows"]}
+    for r in t1b.values():
+        missed = r["epochs_to_98_drp"]["per_seed"][0] is None
+        assert r["seeds_skipped"] == ([2] if missed else [])  # seed 1 was already trained
+        assert len(r["epochs_to_98_drp"]["per_seed"]) == (2 if missed else 3)
+        assert (r["epochs_to_98_drp"]["mean"] is None) or not missed
+    assert t1b["ann"]["seeds_skipped"] == [2]  # the smoke ANN never reaches 98 % DRP
+    assert not (out / "runs" / "ann-planar2-s2").exists()
+    assert "not run" in (out / "table1.md").read_text()
     tuning = json.loads((out / "tuning" / "planar2-ddpg.json").read_text())
     assert len(tuning["trials"]) == len(BUDGETS["smoke"].lrs) * len(BUDGETS["smoke"].batch_sizes)
     assert main(["reproduce", "table2", "--budget", "smoke", "--out", str(out),

@@ -136,7 +136,8 @@ def cmd_reproduce(args) -> int:
 
     scenario(args.scenario)  # unknown names fail here, before any work
     if args.what == "table1":
-        rows = comparison.table1(args.scenario, args.seeds, b, out, progress=not args.no_progress)
+        rows = comparison.table1(args.scenario, args.seeds, b, out, progress=not args.no_progress,
+                                 skip_after_miss=args.skip_after_miss)
     elif args.what == "table2":
         rows = comparison.table2(args.scenario, b, out, progress=not args.no_progress)
     else:
@@ -241,6 +242,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("what", choices=["table1", "table2", "figures", "tasks"])
     r.add_argument("--scenario", default="planar2", help="scenario [planar2]")
     r.add_argument("--seeds", type=int, default=3, help="seeds for table1 [3]")
+    r.add_argument("--skip-after-miss", action="store_true",
+                   help="table1: a method whose seed 0 misses 98 %% DRP within its cap trains no "
+                        "further seeds (its mean is undefined anyway); they are listed as not run")
     r.add_argument("--budget", default="full", help="smoke | full [full]")
     r.add_argument("--out", default="results", help="output directory [results]")
     r.add_argument("--no-progress", action="store_true", help="no progress bars")

@@ -94,17 +94,28 @@ def _reached(run: Path, threshold: float) -> bool:
     return any(r["drp"] >= threshold for r in json.loads((run / METRICS).read_text())["history"])
 
 
-def table1(scn_name: str, seeds: int, b: Budget, out: Path, progress: bool = True) -> list[dict]:
-    """Epochs (and steps, samples, seconds) to 98 % DRP per trainable method, mean over seeds."""
+def table1(scn_name: str, seeds: int, b: Budget, out: Path, progress: bool = True,
+           skip_after_miss: bool = False) -> list[dict]:
+    """Epochs (and steps, samples, seconds) to 98 % DRP per trainable method, mean over seeds.
+
+    With ``skip_after_miss`` a method whose seed 0 did not reach 98 % DRP within its cap does
+    not train its other seeds (its mean is undefined whatever they do); those seeds are listed
+    as skipped. Seeds already trained are always used."""
     seeds = check_count(seeds, "seeds", minimum=1)
     rows = []
     for method in TRAINABLE:
         # seed 0 trains to the cap (table 2 uses it); the others stop once they reach 98 % DRP
-        per = [summarize(trained_run(scn_name, method, s, b, out, progress,
-                                     stop_at_drp=None if s == 0 else 0.98)[1])
-               for s in range(seeds)]
+        per, skipped = [], []
+        for s in range(seeds):
+            run = out / "runs" / f"{method}-{scn_name}-s{s}"
+            if (s > 0 and skip_after_miss and per[0]["epochs_to_98_drp"] is None
+                    and not (run / METRICS).exists()):
+                skipped.append(s)
+                continue
+            per.append(summarize(trained_run(scn_name, method, s, b, out, progress,
+                                             stop_at_drp=None if s == 0 else 0.98)[1]))
         e = [p["epochs_to_98_drp"] for p in per]
-        reached = all(x is not None for x in e)
+        reached = all(x is not None for x in e) and not skipped
 
         def mean(key, per=per, reached=reached):
             return sum(p[key] for p in per) / len(per) if reached else None
@@ -118,6 +129,7 @@ def table1(scn_name: str, seeds: int, b: Budget, out: Path, progress: bool = Tru
             "seconds_to_98_drp": mean("seconds_to_98_drp"),
             "final_drp_seed0": per[0]["final_drp"],
             "epochs_trained": [p["final_epoch"] for p in per],
+            "seeds_skipped": skipped,
             "paper_epochs": PAPER["table1"].get(scn_name, {}).get(method),
         })
     ddpg = next(r for r in rows if r["method"] == "ddpg")["epochs_to_98_drp"]["mean"]
