@@ -37,3 +37,13 @@ def test_ammr_dc_shipped_sampler_answers_bases():
 def test_unknown_pretrained_lists_the_shipped_ones():
     with pytest.raises(rk.UnknownNameError, match="valid: " + ", ".join(PRETRAINED_NAMES)):
         rk.pretrained("nope")
+
+
+def test_ammr_wbc_shipped_sampler_answers_whole_body_configurations():
+    s = rk.pretrained("ammr-wbc")
+    T = s.scenario.sample_targets(300, seed=HELD_OUT_SEED)
+    configs, ok = s.sample(T)
+    assert configs.shape == (300, 9) and float(ok.float().mean()) >= 0.99
+    res = s.scenario.check(configs, T)
+    assert bool((res.position_error[ok] <= 1e-3).all())
+    assert bool(s.scenario.ws.base_ok(configs[ok, 1:3]).all())
