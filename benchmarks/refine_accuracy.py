@@ -1,8 +1,8 @@
 """RobKiNet + refine: share of held-out targets within 0.01 mm and 0.01° (and every constraint)
 after k Levenberg–Marquardt iterations, and the time refinement adds per solution.
 
-Sources: the shipped planar2 sampler; an ammr-wbc run directory (default: the lead's training run
-``runs/s2/ammr-wbc-1000``, its latest checkpoint, read-only); the shipped ammr-dc sampler, refined
+Sources: the shipped planar2 sampler; the shipped ammr-wbc sampler (or ``--wbc-run DIR``, a run
+directory's model or latest checkpoint, read-only); the shipped ammr-dc sampler, refined
 in the whole-body sense from its base + best closed-form IK branch. Failures left after
 refinement are described (where the base sits, how far the bolt is from it).
 
@@ -81,15 +81,18 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--planar2-targets", type=int, default=10_000)
     ap.add_argument("--ammr-targets", type=int, default=2_000)
-    ap.add_argument("--wbc-run", default="runs/s2/ammr-wbc-1000")
+    ap.add_argument("--wbc-run", default=None, help="an ammr-wbc run directory instead of the "
+                    "shipped sampler")
     ap.add_argument("--iterations", type=int, nargs="+", default=[1, 2, 3, 5, 10])
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     print(f"torch threads: {torch.get_num_threads()}")
     bench("planar2 (shipped)", rk.pretrained("planar2"), args.planar2_targets, args.iterations)
-    run = Path(args.wbc_run)
-    if (run / "model.ckpt").exists() or (run / "checkpoint.ckpt").exists():
+    run = Path(args.wbc_run) if args.wbc_run else None
+    if run is None:
+        bench("ammr-wbc (shipped)", rk.pretrained("ammr-wbc"), args.ammr_targets, args.iterations)
+    elif (run / "model.ckpt").exists() or (run / "checkpoint.ckpt").exists():
         sampler = load_run(run)
         which = ("model.ckpt" if (run / "model.ckpt").exists()
                  else f"checkpoint of epoch {load_checkpoint(run / 'checkpoint.ckpt')['epoch']}")
