@@ -9,6 +9,7 @@
   the check, and where two passing bases stand >= 0.5 m apart (different sides of the pack).
 
 Usage: python benchmarks/diverse_coverage.py [--targets 10000] [--heads 8] [--epochs 60]
+       [--wta-share 0.05]
 """
 
 from __future__ import annotations
@@ -45,17 +46,20 @@ def main() -> None:
     ap.add_argument("--heads", type=int, default=8)
     ap.add_argument("--epochs", type=int, default=60)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--wta-share", type=float, default=rk.TrainConfig().wta_share)
     args = ap.parse_args()
 
     scn = rk.scenario("planar2")
-    cfg = rk.TrainConfig(scenario="planar2", heads=args.heads, epochs=args.epochs, seed=args.seed)
+    cfg = rk.TrainConfig(scenario="planar2", heads=args.heads, epochs=args.epochs, seed=args.seed,
+                         wta_share=args.wta_share)
     t0 = time.perf_counter()
     sampler = rk.make_sampler("robkinet")
     hist = sampler.fit(scn, cfg, progress=False)
     train_s = time.perf_counter() - t0
     T = scn.sample_targets(args.targets, seed=HELD_OUT_SEED)
     c = planar2_coverage(sampler, T)
-    print(f"planar2, {c['heads']} heads, {args.epochs} epochs (seed {args.seed}, "
+    print(f"planar2, {c['heads']} heads, wta_share {args.wta_share}, {args.epochs} epochs "
+          f"(seed {args.seed}, "
           f"{train_s:.0f} s): coverage of all feasible elbows among K = {c['heads']} answers "
           f"{100 * c['coverage']:.2f} % of {args.targets} held-out targets "
           f"(both elbows feasible at {100 * c['both_feasible']:.2f} %; coverage there "

@@ -133,3 +133,18 @@ def test_alternatives_beyond_what_a_sampler_has_are_a_clear_error():
         rs.sample(T, n=2, attempts=3)
     with pytest.raises(rk.InvalidInputError, match="heads"):
         rk.make_sampler("ddpg").setup(scn, TINY.replace(heads=2))
+
+
+@pytest.mark.parametrize("share", [0.0, 0.3, 1.0])
+def test_multi_head_loss_is_winner_takes_all_with_a_share_for_every_head(share):
+    scn = rk.scenario("planar2")
+    s = rk.make_sampler("robkinet").setup(scn, TINY.replace(heads=2, wta_share=share, loss="distance"))
+    T = scn.sample_targets(64, seed=4).double()
+    exact = scn.solutions(T)[:, 0]
+    off = exact + torch.tensor([0.2, 0.0], dtype=torch.float64)
+    configs = torch.stack([off, exact], dim=1)  # head 1 exact, head 0 off
+    e_off = scn.loss(off, T)
+    got = s.batch_loss(configs, {"targets": T})
+    assert float(got) == pytest.approx(float((share * e_off / 2).mean()), abs=1e-9)
+    with pytest.raises(rk.InvalidInputError, match="wta_share"):
+        TINY.replace(wta_share=1.5)

@@ -40,6 +40,8 @@ class TrainConfig:
     heads: int = _f(1, "network output heads per target (robkinet, ann): trained winner-takes-all, "
                     "each starting at its own home; sample() answers with the best, sample(n=K) "
                     "with K of them")
+    wta_share: float = _f(0.05, "with several heads: share of each target's loss spread evenly "
+                          "over all heads (the rest goes to its best head)")
     loss: str = _f("tail", "task loss: distance | squared | huber | tail (see methods.robkinet.task_loss)")
     n_train: int = _f(30_000, "training targets")
     redraw_targets: bool = _f(False, "draw new training targets every epoch instead of a fixed set")
@@ -60,6 +62,8 @@ class TrainConfig:
         for name in ("warmup_epochs", "grad_pca", "threads", "lr_min", "weight_decay", "ddpg_noise"):
             if getattr(self, name) < 0:
                 raise InvalidInputError(f"{name}: expected >= 0, got {getattr(self, name)}")
+        if not 0 <= self.wta_share <= 1:
+            raise InvalidInputError(f"wta_share: expected in [0, 1], got {self.wta_share}")
         if not 0 < self.ddpg_tau <= 1:
             raise InvalidInputError(f"ddpg_tau: expected in (0, 1], got {self.ddpg_tau}")
         if any(h <= 0 for h in self.hidden):

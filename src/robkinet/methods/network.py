@@ -10,11 +10,7 @@ from ..errors import InvalidInputError
 from ..nn import ConfigNet
 from .base import Sampler
 
-__all__ = ["NetworkSampler", "lr_schedule", "WTA_SHARE"]
-
-#: with several heads, the share of each target's loss spread evenly over all heads (the rest
-#: goes to its best head): winner-takes-all that keeps losing heads learning
-WTA_SHARE = 0.05
+__all__ = ["NetworkSampler", "lr_schedule"]
 
 
 class NetworkSampler(Sampler):
@@ -52,12 +48,14 @@ class NetworkSampler(Sampler):
 
     def batch_loss(self, configs: torch.Tensor, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """Scalar loss of the network's ``configs (b, heads, out_dim)`` on one minibatch: the
-        per-pair errors of every head, combined winner-takes-all (:data:`WTA_SHARE`), reduced."""
+        per-pair errors of every head, combined winner-takes-all (``config.wta_share`` of each
+        target's loss spread evenly over all heads, the rest on its best head), reduced."""
         b, k = configs.shape[:2]
         flat = {key: v.repeat_interleave(k, dim=0) for key, v in batch.items()}
         err = self.pair_errors(configs.flatten(0, 1), flat).view(b, k)
-        err = err[:, 0] if k == 1 else ((1 - WTA_SHARE) * err.min(dim=1).values
-                                        + WTA_SHARE * err.mean(dim=1))
+        share = self.config.wta_share
+        err = err[:, 0] if k == 1 else ((1 - share) * err.min(dim=1).values
+                                        + share * err.mean(dim=1))
         return self.reduce(err)
 
     def pair_errors(self, configs: torch.Tensor, batch: dict[str, torch.Tensor]) -> torch.Tensor:
