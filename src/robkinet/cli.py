@@ -253,6 +253,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--relative-perception", action=argparse.BooleanOptionalAction, default=None,
                    help="tasks: the arm sees the bolt relative to the robot (the paper) or solves "
                    "from the measured base [both: on, then off for comparison]")
+    r.add_argument("--arm", choices=("ik", "wbc", "auto"), default=None,
+                   help="tasks: ik = the DC sampler's base + closed-form IK [default]; wbc = the "
+                        "WBC sampler's base and arm; auto = wbc when shipped")
     r.add_argument("--tasks", nargs="+", default=None, metavar="TASK",
                    help="tasks: which of task1 task2 task3 [all]")
     r.set_defaults(fn=cmd_reproduce)

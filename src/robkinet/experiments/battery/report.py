@@ -139,7 +139,7 @@ def reproduce_tasks(out: Path, budget: str = "full", episodes: int | None = None
         lookup("task", dict.fromkeys(TASKS), t)
     if not modes:
         raise InvalidInputError("modes: expected at least one perception mode")
-    sampler, name = load_sampler(config.get("arm", "auto"))
+    sampler, name = load_sampler(config.get("arm", TaskConfig.arm))
     rows, written = [], []
     label = budget if episodes is None else f"{episodes} episodes"
     for mode in modes:
@@ -194,8 +194,9 @@ def cli_tasks(args, out: Path) -> int:
     if args.episodes is not None and args.episodes < 1:
         raise InvalidInputError(f"--episodes: expected >= 1, got {args.episodes}")
     modes = (True, False) if args.relative_perception is None else (bool(args.relative_perception),)
+    extra = {} if args.arm is None else {"arm": args.arm}
     rows = reproduce_tasks(out, budget=args.budget, episodes=args.episodes, modes=modes,
-                           tasks=tuple(args.tasks or TASKS), progress=not args.no_progress)
+                           tasks=tuple(args.tasks or TASKS), progress=not args.no_progress, **extra)
     print((out / "tasks.md").read_text(), end="")
     print(f"wrote {out / 'tasks.json'} and {out / 'tasks.md'} ({len(rows)} rows)")
     return 0

@@ -83,7 +83,8 @@ class TaskConfig:
     box_clearance: float = _f(0.01, "the packs' collision boxes end this far below the lid")
     max_bases_per_bolt: int = _f(3, "bases tried for a bolt the robot finds out of its reach")
     arm_attempts: int = _f(3, "executions per bolt from one base (re-localising in between)")
-    arm: str = _f("auto", "arm answer: auto (WBC when shipped, else IK) | ik | wbc")
+    arm: str = _f("ik", "who answers: ik (the DC sampler's base, the arm by closed-form IK) | wbc "
+                  "(the WBC sampler's base, its arm picking the IK branch) | auto (wbc when shipped)")
     grouping: str = _f("cover", "base decisions: cover (the sampler's base serving the most "
                        "bolts first) | nearest (the nearest bolt's base, then who else it serves)")
 
@@ -161,7 +162,7 @@ def make_episode(task: str, generator: torch.Generator) -> Episode:
     return Episode(task, cell, bolts, start, layouts)
 
 
-def load_sampler(arm: str = "auto"):
+def load_sampler(arm: str = "ik"):
     """The shipped sampler the tasks use and its name: ``ammr-wbc`` when shipped and ``arm`` is
     ``auto`` or ``wbc``, else ``ammr-dc``."""
     from ...pretrained import PRETRAINED_NAMES, pretrained
