@@ -27,7 +27,9 @@ def test_smoke_tables_and_figures(tmp_path, capsys):
     for r in t1b.values():
         missed = r["epochs_to_98_drp"]["per_seed"][0] is None
         assert r["seeds_skipped"] == ([2] if missed else [])  # seed 1 was already trained
-        assert len(r["epochs_to_98_drp"]["per_seed"]) == (2 if missed else 3)
+        assert len(r["epochs_to_98_drp"]["per_seed"]) == 3  # one entry per seed, in seed order
+        assert r["epochs_to_98_drp"]["per_seed"][:2] == next(
+            x for x in t1 if x["method"] == r["method"])["epochs_to_98_drp"]["per_seed"]
         assert (r["epochs_to_98_drp"]["mean"] is None) or not missed
     assert t1b["ann"]["seeds_skipped"] == [2]  # the smoke ANN never reaches 98 % DRP
     assert not (out / "runs" / "ann-planar2-s2").exists()

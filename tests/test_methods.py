@@ -125,6 +125,13 @@ def test_alternatives_beyond_what_a_sampler_has_are_a_clear_error():
     T = scn.sample_targets(8, seed=2)
     with pytest.raises(rk.InvalidInputError, match="head"):
         rk.make_sampler("robkinet").setup(scn, TINY.replace(heads=2)).sample(T, n=3)
+    four = rk.make_sampler("robkinet").setup(scn, TINY.replace(heads=4))
+    all4, ok4 = four.sample(T, n=4)
+    best2, ok2 = four.sample(T, n=2)
+    assert best2.shape == (8, 2, 2) and ok2.shape == (8, 2)  # the n best of the 4 heads
+    assert torch.equal(best2, all4[:, :2]) and torch.equal(ok2, ok4[:, :2])
+    ref, ref_ok = four.sample(T, n=3, refine=True)
+    assert ref.shape == (8, 3, 2) and torch.equal(scn.check(ref[:, 2], T).ok, ref_ok[:, 2])
     rs = rk.make_sampler("rs").setup(scn, TINY)
     configs, ok = rs.sample(T, n=5)
     assert configs.shape == (8, 5, 2) and ok.shape == (8, 5)

@@ -149,3 +149,27 @@ def test_refine_rejects_mismatched_shapes():
     with pytest.raises(rk.InvalidInputError):
         refine(scn, torch.zeros(3, 3), torch.eye(4).expand(3, 4, 4))
     assert refine(scn, torch.zeros(0, 2), torch.zeros(0, 4, 4)).shape == (0, 2)
+
+
+def test_log_so3_inverts_the_exponential_up_to_and_near_pi():
+    g = torch.Generator().manual_seed(0)
+    a = torch.randn(500, 3, dtype=torch.float64, generator=g)
+    a = a / a.norm(dim=-1, keepdim=True)
+    # uniform angles plus a cluster within 1e-4 rad of π and near 0, where a sine test fails
+    theta = torch.cat([torch.rand(300, dtype=torch.float64, generator=g) * math.pi,
+                       math.pi - 1e-4 * torch.rand(100, dtype=torch.float64, generator=g),
+                       1e-5 * torch.rand(100, dtype=torch.float64, generator=g)])
+    K = torch.zeros(500, 3, 3, dtype=torch.float64)
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -a[:, 2], a[:, 1], -a[:, 0]
+    K = K - K.transpose(-1, -2)
+    R = torch.linalg.matrix_exp(K * theta[:, None, None])
+    assert torch.allclose(log_so3(R), a * theta[:, None], atol=1e-9)
+
+
+@pytest.mark.parametrize("bad", [{"iterations": 2.7}, {"iterations": -1}, {"damping": 0.0},
+                                 {"damping": float("nan")}])
+def test_refine_options_are_checked(bad):
+    scn = rk.scenario("planar2")
+    T = scn.sample_targets(4, seed=0)
+    with pytest.raises(rk.InvalidInputError, match=next(iter(bad))):
+        refine(scn, scn.solutions(T)[:, 0], T, **bad)

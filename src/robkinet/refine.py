@@ -27,7 +27,7 @@ import torch
 
 from .errors import InvalidInputError
 from .kinematics import rotation_angle
-from .validation import check_poses, check_trailing
+from .validation import check_count, check_poses, check_trailing
 
 __all__ = ["refine", "refine_answers", "pose_residual", "log_so3", "residual_jacobian"]
 
@@ -37,17 +37,29 @@ TWO_PI = 2 * math.pi
 def log_so3(R: torch.Tensor) -> torch.Tensor:
     """Rotation vector (axis · angle) ``(..., 3)`` of rotations ``R (..., 3, 3)``, angle in [0, π].
 
-    Finite with finite derivatives everywhere except exactly at π (where the axis is
-    ambiguous); near 0 it uses the series ``θ / (2 sin θ) ≈ 1/2 + θ²/12``.
+    Up to π/2 it scales the skew part ``w`` (``= 2 sin θ · axis``) by ``θ / (2 sin θ)``, with the
+    series ``1/2 + θ²/12`` near 0; beyond π/2, where ``w`` vanishes towards π, the axis comes from
+    the symmetric part, ``axis axisᵀ = (sym(R) − cos θ I) / (1 − cos θ)``, its sign from ``w``.
     """
     w = torch.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0],
                      R[..., 1, 0] - R[..., 0, 1]], dim=-1)
     theta = rotation_angle(R)
-    sin = torch.sin(theta)
-    small = sin < 1e-4
-    safe = torch.where(small, torch.ones_like(sin), sin)
+    sin, cos = torch.sin(theta), torch.cos(theta)
+    small = theta < 1e-4
+    wide = theta > math.pi / 2
+    safe = torch.where(small | wide, torch.ones_like(sin), sin)
     factor = torch.where(small, 0.5 + theta * theta / 12, theta / (2 * safe))
-    return factor[..., None] * w
+    near_zero = factor[..., None] * w
+    # beyond π/2: 1 − cos θ >= 1, so the outer product is well conditioned
+    eye = torch.eye(3, dtype=R.dtype, device=R.device)
+    denom = torch.where(wide, 1 - cos, torch.ones_like(cos))[..., None, None]
+    M = (0.5 * (R + R.transpose(-1, -2)) - cos[..., None, None] * eye) / denom
+    diag = torch.diagonal(M, dim1=-2, dim2=-1)
+    j = diag.argmax(dim=-1, keepdim=True)
+    col = M.gather(-1, j[..., None, :].expand(*M.shape[:-1], 1)).squeeze(-1)
+    axis = col / torch.sqrt(diag.gather(-1, j).clamp_min(1e-12))
+    sign = torch.where((axis * w).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(axis)
+    return torch.where(wide[..., None], sign * axis * theta[..., None], near_zero)
 
 
 def pose_residual(T: torch.Tensor, T_target: torch.Tensor, rotation: bool = True) -> torch.Tensor:
@@ -133,8 +145,9 @@ def refine(scenario, configs, targets, iterations: int = 10, damping: float = 1e
     if targets.shape[:-2] != configs.shape[:-1]:
         raise InvalidInputError(f"configs {tuple(configs.shape)} and targets {tuple(targets.shape)} "
                                 "need the same leading (batch) shape")
-    if int(iterations) < 0 or not damping > 0:
-        raise InvalidInputError(f"iterations must be >= 0 and damping > 0, got {iterations}, {damping}")
+    iterations = check_count(iterations, "iterations")
+    if not (isinstance(damping, int | float) and math.isfinite(damping) and damping > 0):
+        raise InvalidInputError(f"damping: expected a finite number > 0, got {damping!r}")
     batch, dtype = configs.shape[:-1], configs.dtype
     if configs.numel() == 0 or int(iterations) == 0:
         return configs.clone()

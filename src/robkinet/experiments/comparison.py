@@ -114,8 +114,10 @@ def table1(scn_name: str, seeds: int, b: Budget, out: Path, progress: bool = Tru
                 continue
             per.append(summarize(trained_run(scn_name, method, s, b, out, progress,
                                              stop_at_drp=None if s == 0 else 0.98)[1]))
-        e = [p["epochs_to_98_drp"] for p in per]
-        reached = all(x is not None for x in e) and not skipped
+        trained = iter(per)
+        # per seed, in seed order (None: not reached, or not run when listed in seeds_skipped)
+        e = [None if s in skipped else next(trained)["epochs_to_98_drp"] for s in range(seeds)]
+        reached = all(x is not None for x in e)
 
         def mean(key, per=per, reached=reached):
             return sum(p[key] for p in per) / len(per) if reached else None

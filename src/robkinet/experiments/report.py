@@ -29,8 +29,9 @@ def table1_markdown(rows: list[dict]) -> str:
            "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         e = r["epochs_to_98_drp"]
-        per = ", ".join(["—" if x is None else str(x) for x in e["per_seed"]]
-                        + ["not run"] * len(r.get("seeds_skipped", [])))
+        skipped = set(r.get("seeds_skipped", []))
+        per = ", ".join("not run" if i in skipped else "—" if x is None else str(x)
+                        for i, x in enumerate(e["per_seed"]))
         mean = (_num(e["mean"]) if e["mean"] is not None
                 else f"not reached within {r['epochs_cap']}")
         paper = r["paper_epochs"]

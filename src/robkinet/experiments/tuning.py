@@ -232,7 +232,8 @@ def run_search(scenario: str, method: str, budget: str = "smoke", out: str | Pat
         num_cpus: CPUs of the local Ray (None: all of this machine's); ignored with ``address``.
         overrides: TrainConfig fields applied to every trial (e.g. ``{"n_train": 4096}``).
         metric: the trial's last reported ``drp`` or ``accuracy`` decides the winner, among the
-            trials that trained every epoch (ASHA let them finish).
+            trials that trained every epoch (ASHA let them finish); only when none did, among
+            the trials ASHA stopped early (their last DRP comes from fewer epochs).
         max_failures: times Ray retries a crashed trial (it resumes from its run directory);
             a trial still failing is recorded with its error and the others go on. A resumed
             search keeps the value it started with (Ray restores its run config).

@@ -92,9 +92,9 @@ class Sampler:
         raise NotImplementedError
 
     def propose_many(self, targets: torch.Tensor, n: int) -> torch.Tensor:
-        """``n`` configurations per target: ``(n_targets, n, out_dim)`` (validated input).
-
-        A stochastic sampler proposes ``n`` times; a deterministic one has a single answer."""
+        """At least ``n`` configurations per target: ``(n_targets, k >= n, out_dim)`` (validated
+        input); :meth:`sample` keeps the ``n`` best. A stochastic sampler proposes ``n`` times, a
+        multi-head network answers with every head, a deterministic one has a single answer."""
         if not self.stochastic and n != 1:
             raise InvalidInputError(f"{self.name}: this sampler gives one answer per target; "
                                     f"n must be 1, got {n}")
@@ -145,12 +145,16 @@ class Sampler:
                                     f"works in (|x| > {torch.finfo(targets.dtype).max:.3g})")
         with torch.no_grad():
             if n is not None:
-                cand = self.propose_many(targets, int(n))
+                cand = self.propose_many(targets, int(n))  # (n_targets, >= n, out_dim)
                 if refine:
-                    cand = refinement.refine(self.scenario, cand, targets[:, None].expand(
-                        -1, cand.shape[1], 4, 4))
+                    k = cand.shape[1]
+                    T_k = targets[:, None].expand(-1, k, 4, 4)
+                    ok0 = self.scenario.check(cand.reshape(-1, cand.shape[-1]),
+                                              T_k.reshape(-1, 4, 4)).ok.view(-1, k)
+                    cand, _ = refinement.refine_answers(self.scenario, cand, T_k, ok0)
                 order, ok = self.rank(cand, targets)
-                return cand.gather(1, order[..., None].expand_as(cand)), ok
+                best = cand.gather(1, order[..., None].expand_as(cand))
+                return best[:, : int(n)], ok[:, : int(n)]
             configs = self.propose(targets)
             ok = self.scenario.check(configs, targets).ok
             for _ in range(int(attempts) - 1 if self.stochastic else 0):

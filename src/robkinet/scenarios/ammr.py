@@ -54,9 +54,10 @@ class AmmrScenario(Scenario):
         self.arm = ammr.arm
 
     def homes(self, k):
-        """Heads start with their bases spread around the pack — head 0 at :data:`HOME_BASE`,
-        then every ``360°/k`` along an ellipse 0.8 m outside the footprint — facing the pack's
-        centre line the way the home base does; the arm keeps the home joints."""
+        """Heads start with their bases spread around the pack, every ``360°/k`` along an ellipse
+        0.8 m outside the footprint starting at the bearing of :data:`HOME_BASE`'s yaw (with the
+        default pack, head 0 *is* the home base), each facing the pack the way the home base
+        does; every head keeps the home's arm joints."""
         ws, h = self.ws, self.home.expand(int(k), -1).clone()
         a, b = ws.pack_size[0] / 2 + 0.8, ws.pack_size[1] / 2 + 0.8
         for i in range(int(k)):
