@@ -65,3 +65,12 @@ def test_pose_error_gradcheck():
 
     a = torch.randn(3, 5, dtype=torch.float64, generator=torch.Generator().manual_seed(5))
     assert torch.autograd.gradcheck(f, (a.requires_grad_(),))
+
+
+def test_exp_so3_matches_rot_z_and_log_so3_inverts_it():
+    from robkinet.kinematics import exp_so3, log_so3, rot_z
+
+    t = torch.linspace(-3.0, 3.0, 13, dtype=torch.float64)
+    w = torch.stack([torch.zeros_like(t), torch.zeros_like(t), t], -1)
+    assert torch.allclose(exp_so3(w), rot_z(t), atol=1e-12)
+    assert torch.allclose(log_so3(exp_so3(w)), w, atol=1e-9)

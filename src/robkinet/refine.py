@@ -26,40 +26,12 @@ import math
 import torch
 
 from .errors import InvalidInputError
-from .kinematics import rotation_angle
+from .kinematics.transforms import log_so3
 from .validation import check_count, check_poses, check_trailing
 
 __all__ = ["refine", "refine_answers", "pose_residual", "log_so3", "residual_jacobian"]
 
 TWO_PI = 2 * math.pi
-
-
-def log_so3(R: torch.Tensor) -> torch.Tensor:
-    """Rotation vector (axis · angle) ``(..., 3)`` of rotations ``R (..., 3, 3)``, angle in [0, π].
-
-    Up to π/2 it scales the skew part ``w`` (``= 2 sin θ · axis``) by ``θ / (2 sin θ)``, with the
-    series ``1/2 + θ²/12`` near 0; beyond π/2, where ``w`` vanishes towards π, the axis comes from
-    the symmetric part, ``axis axisᵀ = (sym(R) − cos θ I) / (1 − cos θ)``, its sign from ``w``.
-    """
-    w = torch.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0],
-                     R[..., 1, 0] - R[..., 0, 1]], dim=-1)
-    theta = rotation_angle(R)
-    sin, cos = torch.sin(theta), torch.cos(theta)
-    small = theta < 1e-4
-    wide = theta > math.pi / 2
-    safe = torch.where(small | wide, torch.ones_like(sin), sin)
-    factor = torch.where(small, 0.5 + theta * theta / 12, theta / (2 * safe))
-    near_zero = factor[..., None] * w
-    # beyond π/2: 1 − cos θ >= 1, so the outer product is well conditioned
-    eye = torch.eye(3, dtype=R.dtype, device=R.device)
-    denom = torch.where(wide, 1 - cos, torch.ones_like(cos))[..., None, None]
-    M = (0.5 * (R + R.transpose(-1, -2)) - cos[..., None, None] * eye) / denom
-    diag = torch.diagonal(M, dim1=-2, dim2=-1)
-    j = diag.argmax(dim=-1, keepdim=True)
-    col = M.gather(-1, j[..., None, :].expand(*M.shape[:-1], 1)).squeeze(-1)
-    axis = col / torch.sqrt(diag.gather(-1, j).clamp_min(1e-12))
-    sign = torch.where((axis * w).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(axis)
-    return torch.where(wide[..., None], sign * axis * theta[..., None], near_zero)
 
 
 def pose_residual(T: torch.Tensor, T_target: torch.Tensor, rotation: bool = True) -> torch.Tensor:

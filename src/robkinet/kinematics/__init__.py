@@ -3,7 +3,9 @@
 from .chains import Chain, DHChain, MobileBaseArm, PlanarChain, mount_offset
 from .transforms import (
     compose,
+    exp_so3,
     invert,
+    log_so3,
     make_transform,
     pose_error,
     rot_x,
@@ -20,7 +22,9 @@ __all__ = [
     "PlanarChain",
     "mount_offset",
     "compose",
+    "exp_so3",
     "invert",
+    "log_so3",
     "make_transform",
     "pose_error",
     "rot_x",

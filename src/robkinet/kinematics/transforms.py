@@ -7,6 +7,8 @@ input's dtype and device.
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 __all__ = [
@@ -18,6 +20,8 @@ __all__ = [
     "translation",
     "rotation_angle",
     "pose_error",
+    "exp_so3",
+    "log_so3",
 ]
 
 
@@ -96,3 +100,38 @@ def pose_error(T_a: torch.Tensor, T_b: torch.Tensor) -> tuple[torch.Tensor, torc
     pos = torch.linalg.vector_norm(dp, dim=-1)
     rel = T_a[..., :3, :3].transpose(-1, -2) @ T_b[..., :3, :3]
     return pos, rotation_angle(rel)
+
+
+def exp_so3(w: torch.Tensor) -> torch.Tensor:
+    """Rotation vectors ``w (..., 3)`` (axis · angle, radians) → rotations ``(..., 3, 3)``."""
+    K = torch.zeros(*w.shape[:-1], 3, 3, dtype=w.dtype, device=w.device)
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -w[..., 2], w[..., 1], -w[..., 0]
+    return torch.linalg.matrix_exp(K - K.transpose(-1, -2))
+
+
+def log_so3(R: torch.Tensor) -> torch.Tensor:
+    """Rotation vector (axis · angle) ``(..., 3)`` of rotations ``R (..., 3, 3)``, angle in [0, π].
+
+    Up to π/2 it scales the skew part ``w`` (``= 2 sin θ · axis``) by ``θ / (2 sin θ)``, with the
+    series ``1/2 + θ²/12`` near 0; beyond π/2, where ``w`` vanishes towards π, the axis comes from
+    the symmetric part, ``axis axisᵀ = (sym(R) − cos θ I) / (1 − cos θ)``, its sign from ``w``.
+    """
+    w = torch.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0],
+                     R[..., 1, 0] - R[..., 0, 1]], dim=-1)
+    theta = rotation_angle(R)
+    sin, cos = torch.sin(theta), torch.cos(theta)
+    small = theta < 1e-4
+    wide = theta > math.pi / 2
+    safe = torch.where(small | wide, torch.ones_like(sin), sin)
+    factor = torch.where(small, 0.5 + theta * theta / 12, theta / (2 * safe))
+    near_zero = factor[..., None] * w
+    # beyond π/2: 1 − cos θ >= 1, so the outer product is well conditioned
+    eye = torch.eye(3, dtype=R.dtype, device=R.device)
+    denom = torch.where(wide, 1 - cos, torch.ones_like(cos))[..., None, None]
+    M = (0.5 * (R + R.transpose(-1, -2)) - cos[..., None, None] * eye) / denom
+    diag = torch.diagonal(M, dim1=-2, dim2=-1)
+    j = diag.argmax(dim=-1, keepdim=True)
+    col = M.gather(-1, j[..., None, :].expand(*M.shape[:-1], 1)).squeeze(-1)
+    axis = col / torch.sqrt(diag.gather(-1, j).clamp_min(1e-12))
+    sign = torch.where((axis * w).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(axis)
+    return torch.where(wide[..., None], sign * axis * theta[..., None], near_zero)

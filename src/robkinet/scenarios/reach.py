@@ -18,7 +18,7 @@ from pathlib import Path
 import torch
 
 from ..errors import InvalidInputError
-from ..kinematics import Chain, make_transform, pose_error
+from ..kinematics import Chain, exp_so3, make_transform, pose_error
 from .ammr import ROT_WEIGHT
 from .base import Scenario
 
@@ -77,11 +77,7 @@ class ReachScenario(Scenario):
             raise InvalidInputError(f"{self.name} target: expected X Y Z [RX RY RZ] (metres; rotation "
                                     f"vector in radians, default none), finite, got {list(values)}")
         v = torch.tensor([float(x) for x in values] + [0.0] * (6 - len(values)), dtype=torch.float64)
-        w = v[3:]
-        K = torch.zeros(3, 3, dtype=torch.float64)
-        K[0, 1], K[0, 2], K[1, 2] = -w[2], w[1], -w[0]
-        R = torch.linalg.matrix_exp(K - K.T)
-        return make_transform(R, v[:3])[None]
+        return make_transform(exp_so3(v[3:]), v[:3])[None]
 
 
 def urdf_spec(path: str | Path, end_link: str, base_link: str | None = None,

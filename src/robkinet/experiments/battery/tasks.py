@@ -44,7 +44,7 @@ from dataclasses import dataclass, field
 import torch
 
 from ...errors import InvalidInputError, lookup
-from ...kinematics import make_transform
+from ...kinematics import exp_so3, make_transform
 from .arm import CAUSES, OK, ArmModel
 from .planner import BasePlanner, order_areas, path_length
 from .workcell import Pack, Workcell
@@ -190,10 +190,7 @@ def _perceived(T_bolt, sigma, rot_sigma_deg, g):
     if sigma == 0 and rot_sigma_deg == 0:
         return T_bolt
     w = torch.randn(3, generator=g, dtype=_F64) * math.radians(rot_sigma_deg)
-    K = torch.zeros(3, 3, dtype=_F64)
-    K[0, 1], K[0, 2], K[1, 2] = -w[2], w[1], -w[0]
-    K = K - K.T
-    dT = make_transform(torch.linalg.matrix_exp(K), torch.randn(3, generator=g, dtype=_F64) * sigma)
+    dT = make_transform(exp_so3(w), torch.randn(3, generator=g, dtype=_F64) * sigma)
     return T_bolt @ dT
 
 
