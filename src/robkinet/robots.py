@@ -7,7 +7,7 @@ import math
 from .errors import lookup
 from .kinematics import Chain, DHChain, MobileBaseArm, PlanarChain, mount_offset
 
-__all__ = ["robot", "ROBOT_NAMES", "UR10E_DH", "AMMR_MOUNT_HEIGHT", "AMMR_BASE_LIMITS"]
+__all__ = ["robot", "ROBOT_NAMES", "UR10E_DH", "UR10E_REACH", "AMMR_MOUNT_HEIGHT", "AMMR_BASE_LIMITS"]
 
 PI = math.pi
 
@@ -19,6 +19,11 @@ UR10E_DH = {
     "lower": [-2 * PI, -2 * PI, -PI, -2 * PI, -2 * PI, -2 * PI],
     "upper": [2 * PI, 2 * PI, PI, 2 * PI, 2 * PI, 2 * PI],
 }
+
+#: The UR10e's largest horizontal distance from its base axis to the tool (m): the stretched arm
+#: (|a2| + |a3| + d5 + d6) beside the shoulder offset d4; ≈ 1.431.
+UR10E_REACH = math.hypot(-UR10E_DH["a"][1] - UR10E_DH["a"][2] + UR10E_DH["d"][4] + UR10E_DH["d"][5],
+                         UR10E_DH["d"][3])
 
 #: Height of the UR10e base above the floor on the AMMR (m).
 AMMR_MOUNT_HEIGHT = 0.5

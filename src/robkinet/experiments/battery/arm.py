@@ -22,9 +22,11 @@ import torch
 
 from ...kinematics import invert, pose_error
 from ...kinematics.ur_ik import ur_ik_clamped
-from ...robots import robot
+from ...robots import UR10E_DH, robot
 from .collision import arm_clearance, arm_points
 from .workcell import Workcell
+
+_LINKS_BOUND = abs(UR10E_DH["a"][1]) + abs(UR10E_DH["a"][2]) + sum(UR10E_DH["d"][3:])
 
 __all__ = ["CAUSES", "Branches", "ArmModel"]
 
@@ -88,9 +90,10 @@ class ArmModel:
         self.T_box_world, self.half = cell.boxes(clearance)
         self._centres = torch.stack([p.center_xy for p in cell.packs])
         #: a pack farther than this from the base (centre to centre) cannot be touched: half its
-        #: diagonal + the arm's horizontal reach (a2 + a3 + d5 + d6 ≈ 1.42 m) + a capsule radius
+        #: diagonal + a bound on any arm point's horizontal distance from the base axis (the sum
+        #: of the link lengths past the shoulder, |a2| + |a3| + d4 + d5 + d6 ≈ 1.59 m) + a radius
         self._reach = (torch.tensor([math.hypot(*p.workstation.pack_size) / 2 for p in cell.packs],
-                                    dtype=torch.float64) + 1.5 + max(self.radii))
+                                    dtype=torch.float64) + _LINKS_BOUND + max(self.radii))
         self.position_tolerance, self.rotation_tolerance = position_tolerance, rotation_tolerance
 
     def clearance_of(self, base: torch.Tensor, q: torch.Tensor) -> torch.Tensor:

@@ -26,6 +26,7 @@ import math
 
 import torch
 
+from ...robots import UR10E_REACH
 from .arm import COLLISION, KEEP_OUT, OK, UNREACHABLE, ArmModel
 from .workcell import Workcell
 
@@ -36,7 +37,7 @@ _SWINGS = (10.0, -10.0, 20.0, -20.0, 35.0, -35.0)
 _RING_RADII = (0.7, 0.85, 1.0, 1.1)
 _RING_BEARINGS = 24
 #: the UR10e's largest horizontal reach from the base axis (m): a2 + a3 + d5 + d6, with d4 aside
-MAX_REACH = math.hypot(0.6127 + 0.57155 + 0.11985 + 0.11655, 0.17415)
+MAX_REACH = UR10E_REACH
 _RING_CHUNK = 12  # ring candidates checked per batch, nearest the sampler's answer first
 
 
