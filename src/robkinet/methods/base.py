@@ -91,6 +91,13 @@ class Sampler:
         """One configuration per target: ``targets (n, 4, 4)`` → ``(n, out_dim)`` (validated input)."""
         raise NotImplementedError
 
+    def propose_checked(self, targets: torch.Tensor, configs: torch.Tensor | None = None
+                        ) -> tuple[torch.Tensor, torch.Tensor]:
+        """One proposal per target with its exact check: ``(configs (n, out_dim), ok (n,))``
+        (``configs`` given: only check them). A multi-head network checks its heads once."""
+        configs = self.propose(targets) if configs is None else configs
+        return configs, self.scenario.check(configs, targets).ok
+
     def propose_many(self, targets: torch.Tensor, n: int) -> torch.Tensor:
         """At least ``n`` configurations per target: ``(n_targets, k >= n, out_dim)`` (validated
         input); :meth:`sample` keeps the ``n`` best. A stochastic sampler proposes ``n`` times, a
@@ -155,14 +162,12 @@ class Sampler:
                 order, ok = self.rank(cand, targets)
                 best = cand.gather(1, order[..., None].expand_as(cand))
                 return best[:, : int(n)], ok[:, : int(n)]
-            configs = self.propose(targets)
-            ok = self.scenario.check(configs, targets).ok
+            configs, ok = self.propose_checked(targets)
             for _ in range(int(attempts) - 1 if self.stochastic else 0):
                 todo = (~ok).nonzero().flatten()
                 if todo.numel() == 0:
                     break
-                retry = self.propose(targets[todo])
-                passed = self.scenario.check(retry, targets[todo]).ok
+                retry, passed = self.propose_checked(targets[todo])
                 configs[todo[passed]] = retry[passed]
                 ok[todo[passed]] = True
             if refine:

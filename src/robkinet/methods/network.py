@@ -16,8 +16,9 @@ __all__ = ["NetworkSampler", "lr_schedule"]
 class NetworkSampler(Sampler):
     """A :class:`~robkinet.nn.ConfigNet` trained by minibatch gradient descent.
 
-    Subclasses define :meth:`batch_loss` (and :meth:`training_data` when they need labels);
-    the network, optimiser, schedule, epoch loop, checkpoint state and answering are here.
+    Subclasses define :meth:`pair_errors` and :meth:`reduce` (and :meth:`training_data` when
+    they need labels); the network, heads, optimiser, schedule, epoch loop, checkpoint state and
+    answering are here.
     """
 
     def _build(self):
@@ -40,11 +41,14 @@ class NetworkSampler(Sampler):
         return self.net(self.scenario.features(targets))
 
     def propose(self, targets):
+        return self.propose_checked(targets)[0]
+
+    def propose_checked(self, targets):
         cand = self.propose_many(targets, 1)
         if cand.shape[1] == 1:
-            return cand[:, 0]
-        best = self.rank(cand, targets)[0][:, :1]
-        return cand.gather(1, best[..., None].expand(-1, 1, cand.shape[-1]))[:, 0]
+            return super().propose_checked(targets, cand[:, 0])
+        order, ok = self.rank(cand, targets)  # the best head, checked once
+        return cand.gather(1, order[:, :1, None].expand(-1, 1, cand.shape[-1]))[:, 0], ok[:, 0]
 
     def batch_loss(self, configs: torch.Tensor, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """Scalar loss of the network's ``configs (b, heads, out_dim)`` on one minibatch: the

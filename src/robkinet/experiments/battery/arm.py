@@ -26,13 +26,14 @@ from ...robots import UR10E_DH, robot
 from .collision import arm_clearance, arm_points
 from .workcell import Workcell
 
-_LINKS_BOUND = abs(UR10E_DH["a"][1]) + abs(UR10E_DH["a"][2]) + sum(UR10E_DH["d"][3:])
-
 __all__ = ["CAUSES", "Branches", "ArmModel"]
 
 #: failure causes (index 0 is success); codes are indices into this tuple
 CAUSES = ("ok", "keep-out", "unreachable", "limits", "collision", "tolerance")
 OK, KEEP_OUT, UNREACHABLE, LIMITS, COLLISION, TOLERANCE = range(len(CAUSES))
+#: a bound on any arm point's horizontal distance from the base axis (m): the links past the
+#: shoulder laid end to end
+_LINKS_BOUND = abs(UR10E_DH["a"][1]) + abs(UR10E_DH["a"][2]) + sum(UR10E_DH["d"][3:])
 
 
 @dataclass
