@@ -18,3 +18,16 @@ def random_q(robot, shape, dtype=torch.float64, seed=0):
     lo, hi = robot.joint_limits
     u = torch.rand(*shape, robot.dof, generator=g, dtype=torch.float64)
     return (lo + (hi - lo) * u).to(dtype)
+
+
+def fd_geometric_jacobian(chain, q, h=1e-6):
+    """Central finite differences of ``chain._forward`` in float64 → ``(n, 6, dof)``, rows
+    linear velocity then angular velocity (from ``dR Rᵀ``): the reference for ``jacobian``."""
+    R = chain._forward(q)[:, :3, :3]
+    cols = []
+    for e in torch.eye(chain.dof, dtype=torch.float64):
+        Tp, Tm = chain._forward(q + h * e), chain._forward(q - h * e)
+        dp = (Tp[:, :3, 3] - Tm[:, :3, 3]) / (2 * h)
+        W = (Tp[:, :3, :3] - Tm[:, :3, :3]) / (2 * h) @ R.transpose(1, 2)
+        cols.append(torch.cat([dp, torch.stack([W[:, 2, 1], W[:, 0, 2], W[:, 1, 0]], 1)], 1))
+    return torch.stack(cols, dim=-1)

@@ -7,7 +7,7 @@ import robkinet as rk
 from robkinet.kinematics import DHChain, compose, mount_offset
 from robkinet.robots import UR10E_DH
 
-from .conftest import BATCH_SHAPES, ROBOTS, random_q
+from .conftest import BATCH_SHAPES, ROBOTS, fd_geometric_jacobian, random_q
 
 
 def test_planar2_closed_form():
@@ -79,6 +79,21 @@ def test_modified_dh_equals_standard_with_shifted_columns():
                   upper=UR10E_DH["upper"], modified=True)
     q = random_q(std, (20,), seed=4)
     assert torch.allclose(std.forward(q), mod.forward(q), atol=1e-12)
+
+
+@pytest.mark.parametrize("name", [*ROBOTS, "ur10e-modified-dh"])
+def test_closed_form_jacobians_match_finite_differences(name):
+    chain = rk.robot(name) if name in ROBOTS else None
+    if chain is None:  # the modified-DH branch, on the UR10e table shifted as above
+        chain = DHChain(a=[0.0, *UR10E_DH["a"][:5]], d=UR10E_DH["d"],
+                        alpha=[0.0, *UR10E_DH["alpha"][:5]], lower=UR10E_DH["lower"],
+                        upper=UR10E_DH["upper"], modified=True)
+    q = random_q(chain, (12,), seed=5)
+    T, J = chain.jacobian(q)
+    assert J.shape == (12, 6, chain.dof) and torch.equal(T, chain._forward(q))
+    assert float((J - fd_geometric_jacobian(chain, q)).abs().max()) < 1e-7
+    # the generic autodiff fallback (for user chains) agrees with the closed forms
+    assert torch.allclose(rk.kinematics.Chain.jacobian(chain, q)[1], J, atol=1e-12)
 
 
 def test_ammr9_is_base_mount_arm():

@@ -13,6 +13,8 @@ pytest.importorskip("pytorch_kinematics")
 pin = pytest.importorskip("pinocchio")
 from robkinet.kinematics.urdf import example_urdf  # noqa: E402
 
+from .conftest import fd_geometric_jacobian, random_q  # noqa: E402
+
 PANDA = ("panda_description/urdf/panda.urdf", "panda_hand", 7)
 UR5 = ("ur_description/urdf/ur5_robot.urdf", "tool0", 6)
 
@@ -56,6 +58,15 @@ def test_urdf_chain_batch_shapes_dtypes_and_gradients():
     qq = torch.full((2, 7), 0.3, dtype=torch.float64, requires_grad=True)
     robot.forward(qq)[..., :3, 3].sum().backward()
     assert qq.grad is not None and bool(torch.isfinite(qq.grad).all()) and float(qq.grad.abs().sum()) > 0
+
+
+@pytest.mark.parametrize("mobile", [False, True])
+def test_panda_jacobian_matches_finite_differences(mobile):
+    chain = rk.robot_from_urdf(example_urdf(PANDA[0]), PANDA[1], mobile=mobile)
+    q = random_q(chain, (10,), seed=6)
+    T, J = chain.jacobian(q)
+    assert J.shape == (10, 6, chain.dof) and torch.allclose(T, chain._forward(q), atol=1e-14)
+    assert float((J - fd_geometric_jacobian(chain, q)).abs().max()) < 1e-7
 
 
 def test_panda_limits_come_from_the_urdf():

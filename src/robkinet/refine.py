@@ -3,8 +3,8 @@
 The residual is the end effector's pose error ``r(q) = (p(q) − p*, log(R*ᵀ R(q)))`` (metres,
 and the rotation vector of the error in radians); scenarios that leave orientation free
 (``rotation_tolerance is None``, e.g. ``planar2``) use the position rows only. Each iteration
-solves ``(JᵀJ + λI) δ = −Jᵀr`` for every pair at once (``J`` by autodiff through the
-scenario's own chain, one reverse pass per residual row), projects ``q + δ`` back into the
+solves ``(JᵀJ + λI) δ = −Jᵀr`` for every pair at once (``J`` from the chain's closed-form
+geometric Jacobian, :func:`residual_jacobian`), projects ``q + δ`` back into the
 constraints — joints clamped to their limits (a joint held on a limit that the step pushes further
 out is frozen and the step re-solved without it), a joint whose range spans a full turn wrapped
 into it instead, and for the AMMR the base moved out of the keep-out zone and into the
@@ -26,7 +26,7 @@ import math
 import torch
 
 from .errors import InvalidInputError
-from .kinematics.transforms import log_so3
+from .kinematics.transforms import left_jacobian_inv_so3, log_so3
 from .validation import check_count, check_poses, check_trailing
 
 __all__ = ["refine", "refine_answers", "pose_residual", "log_so3", "residual_jacobian"]
@@ -47,20 +47,20 @@ def pose_residual(T: torch.Tensor, T_target: torch.Tensor, rotation: bool = True
 def residual_jacobian(chain, q: torch.Tensor, targets: torch.Tensor, rotation: bool = True
                       ) -> tuple[torch.Tensor, torch.Tensor]:
     """``q (n, dof)``, ``targets (n, 4, 4)`` → ``(r (n, m), J (n, m, dof))`` with ``J = ∂r/∂q``
-    through ``chain._forward`` (``m`` = 6, or 3 without ``rotation``).
+    (``m`` = 6, or 3 without ``rotation``).
 
-    Reverse mode, one backward pass per residual row over the whole batch (the pairs are
-    independent, so the gradient of a row's sum is that row of every pair's Jacobian); it works
-    for any chain autograd can differentiate, including pytorch-kinematics' custom backward.
+    From the chain's geometric Jacobian (:meth:`~robkinet.kinematics.Chain.jacobian`, in closed
+    form for the built-in and URDF chains): the position rows are its linear rows; the rotation
+    rows map its angular velocity ``ω`` into the error's rotation vector ``φ = log(R*ᵀ R)``,
+    ``∂φ = J_l⁻¹(φ) R*ᵀ ω`` (a world-frame turn ``ω`` left-multiplies ``R*ᵀ R`` by
+    ``exp([R*ᵀ ω]×)``).
     """
-    with torch.enable_grad():
-        qq = q.detach().requires_grad_(True)
-        r = pose_residual(chain._forward(qq), targets, rotation)
-        m = r.shape[-1]
-        rows = [torch.autograd.grad(r[:, i].sum(), qq, retain_graph=i < m - 1, allow_unused=True)[0]
-                for i in range(m)]
-    rows = [torch.zeros_like(q) if g is None else g for g in rows]
-    return r.detach(), torch.stack(rows, dim=1)
+    T, Jg = chain.jacobian(q)
+    r = pose_residual(T, targets, rotation)
+    if not rotation:
+        return r, Jg[:, :3]
+    Jw = targets[:, :3, :3].transpose(-1, -2) @ Jg[:, 3:]
+    return r, torch.cat([Jg[:, :3], left_jacobian_inv_so3(r[:, 3:]) @ Jw], dim=1)
 
 
 class _FullSpace:

@@ -74,6 +74,28 @@ class Chain:
     def _forward(self, q: torch.Tensor) -> torch.Tensor:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def jacobian(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``q (n, dof)`` → ``(T (n, 4, 4), J (n, 6, dof))``: the end-effector pose and its
+        geometric Jacobian in the base frame, rows = linear velocity of the end-effector origin,
+        then angular velocity (``ṗ = J[:, :3] q̇``, ``Ṙ Rᵀ = [J[:, 3:] q̇]×``).
+
+        This default differentiates :meth:`_forward` by reverse-mode autodiff (12 passes over
+        the batch: position and the rotation's entries); the built-in chains override it in
+        closed form. Inputs are not validated (callers pass checked tensors).
+        """
+        with torch.enable_grad():
+            qq = q.detach().requires_grad_(True)
+            T = self._forward(qq)
+            flat = torch.cat([T[:, :3, 3], T[:, :3, :3].flatten(1)], dim=-1)
+            rows = [torch.autograd.grad(flat[:, i].sum(), qq, retain_graph=i < 11,
+                                        allow_unused=True)[0] for i in range(12)]
+        rows = torch.stack([torch.zeros_like(q) if g is None else g for g in rows], dim=1)
+        T = T.detach()
+        dR = rows[:, 3:].unflatten(1, (3, 3))  # (n, 3, 3, dof): ∂R/∂q_j
+        W = torch.einsum("nikj,nlk->nilj", dR, T[:, :3, :3])  # ∂R/∂q_j Rᵀ = [ω_j]×
+        omega = torch.stack([W[:, 2, 1], W[:, 0, 2], W[:, 1, 0]], dim=1)
+        return T, torch.cat([rows[:, :3], omega], dim=1)
+
     def __repr__(self) -> str:
         return f"{type(self).__name__}(name={self.name!r}, dof={self.dof})"
 
@@ -107,6 +129,16 @@ class PlanarChain(Chain):
         y = (lengths * torch.sin(phi)).sum(-1)
         p = torch.stack([x, y, torch.zeros_like(x)], dim=-1)
         return make_transform(rot_z(phi[..., -1]), p)
+
+    def jacobian(self, q):
+        lengths = self._constants(q)["lengths"]
+        phi = torch.cumsum(q, dim=-1)
+        # joint j moves every link i >= j: ∂p/∂q_j = Σ_{i≥j} l_i (−sin φ_i, cos φ_i)
+        dx = (-lengths * torch.sin(phi)).flip(-1).cumsum(-1).flip(-1)
+        dy = (lengths * torch.cos(phi)).flip(-1).cumsum(-1).flip(-1)
+        z = torch.zeros_like(dx)
+        J = torch.stack([dx, dy, z, z, z, torch.ones_like(dx)], dim=-2)
+        return self._forward(q), J
 
 
 class DHChain(Chain):
@@ -158,6 +190,24 @@ class DHChain(Chain):
             T = T @ A[..., i, :, :]
         return T
 
+    def jacobian(self, q):
+        A = self.link_transforms(q)
+        frames, T = [], None
+        for i in range(self.dof):
+            T = A[..., 0, :, :] if T is None else T @ A[..., i, :, :]
+            frames.append(T)
+        # joint i turns about z of the frame before A_i (standard) or of the frame A_i ends
+        # in (modified, whose Rz comes last but for Tz along the same axis)
+        if self.modified:
+            axes = frames
+        else:
+            eye = torch.eye(4, dtype=q.dtype, device=q.device).expand_as(T)
+            axes = [eye, *frames[:-1]]
+        z = torch.stack([F[..., :3, 2] for F in axes], dim=-1)  # (n, 3, dof)
+        o = torch.stack([F[..., :3, 3] for F in axes], dim=-1)
+        Jv = torch.linalg.cross(z, T[..., :3, 3, None] - o, dim=-2)
+        return T, torch.cat([Jv, z], dim=-2)
+
 
 class MobileBaseArm(Chain):
     """A planar mobile base (yaw ψ about world z, position x, y) carrying an arm.
@@ -192,6 +242,22 @@ class MobileBaseArm(Chain):
 
     def _forward(self, q):
         return compose(self.mount_pose(q[..., :3]), self.arm._forward(q[..., 3:]))
+
+    def jacobian(self, q):
+        M = self.mount_pose(q[..., :3])
+        T_arm, J_arm = self.arm.jacobian(q[..., 3:])
+        T = compose(M, T_arm)
+        R = M[..., :3, :3]
+        n = q.shape[0]
+        Jb = torch.zeros(n, 6, 3, dtype=q.dtype, device=q.device)
+        # ψ turns everything about world z through the base origin; x, y translate
+        Jb[:, 0, 0] = -(T[:, 1, 3] - q[:, 2])
+        Jb[:, 1, 0] = T[:, 0, 3] - q[:, 1]
+        Jb[:, 5, 0] = 1.0
+        Jb[:, 0, 1] = 1.0
+        Jb[:, 1, 2] = 1.0
+        Ja = torch.cat([R @ J_arm[:, :3], R @ J_arm[:, 3:]], dim=1)
+        return T, torch.cat([Jb, Ja], dim=-1)
 
 
 def mount_offset(z: float) -> torch.Tensor:

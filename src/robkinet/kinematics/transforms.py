@@ -135,3 +135,22 @@ def log_so3(R: torch.Tensor) -> torch.Tensor:
     axis = col / torch.sqrt(diag.gather(-1, j).clamp_min(1e-12))
     sign = torch.where((axis * w).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(axis)
     return torch.where(wide[..., None], sign * axis * theta[..., None], near_zero)
+
+
+def left_jacobian_inv_so3(phi: torch.Tensor) -> torch.Tensor:
+    """Inverse left Jacobian of SO(3) at rotation vectors ``phi (..., 3)`` → ``(..., 3, 3)``:
+    ``log(exp([v]×) exp([φ]×)) ≈ φ + J_l⁻¹(φ) v`` for small ``v``.
+
+    ``J_l⁻¹ = I − ½[φ]× + (1/θ² − (1 + cos θ)/(2θ sin θ)) [φ]×²``, with the series
+    ``1/12 + θ²/720`` near 0; it grows without bound towards θ = π, where the log jumps.
+    """
+    theta = torch.linalg.vector_norm(phi, dim=-1)
+    small = theta < 1e-4
+    t = torch.where(small, torch.ones_like(theta), theta)
+    coef = torch.where(small, 1 / 12 + theta * theta / 720,
+                       1 / (t * t) - (1 + torch.cos(t)) / (2 * t * torch.sin(t)))
+    K = torch.zeros(*phi.shape[:-1], 3, 3, dtype=phi.dtype, device=phi.device)
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -phi[..., 2], phi[..., 1], -phi[..., 0]
+    K = K - K.transpose(-1, -2)
+    eye = torch.eye(3, dtype=phi.dtype, device=phi.device)
+    return eye - 0.5 * K + coef[..., None, None] * (K @ K)

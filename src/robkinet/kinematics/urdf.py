@@ -85,6 +85,13 @@ class UrdfChain(Chain):
         T = self._chain_like(q).forward_kinematics_tensor(flat)[self._ee_index]
         return T.reshape(*batch, 4, 4)
 
+    def jacobian(self, q):
+        if q.shape[0] == 0:
+            return self._forward(q), q.new_zeros(0, 6, self.dof)
+        # pytorch-kinematics' closed-form geometric Jacobian (base frame, rows v then ω)
+        J, T = self._chain_like(q).jacobian_tensor(q, ret_eef_pose=True)
+        return T, J
+
 
 def _parse(text: bytes):
     """pytorch-kinematics' URDF parser, without its stderr notes on attributes it skips
