@@ -155,3 +155,31 @@ def test_multi_head_loss_is_winner_takes_all_with_a_share_for_every_head(share):
     assert float(got) == pytest.approx(float((share * e_off / 2).mean()), abs=1e-9)
     with pytest.raises(rk.InvalidInputError, match="wta_share"):
         TINY.replace(wta_share=1.5)
+
+
+def test_refine_falls_back_to_the_other_heads_where_the_best_ranked_one_stays_stuck(monkeypatch):
+    import robkinet.refine as refinement
+
+    scn = rk.scenario("planar2")
+    s = rk.make_sampler("robkinet").setup(scn, TINY.replace(heads=3))
+    T = scn.sample_targets(64, seed=7)
+    exact = scn.solutions(T)[:, 0]
+    # head 0 ranks first (closest) but is made unrefinable below; head 1 is refinable
+    stuck, good, far = exact + torch.tensor([0.01, 0.0]), exact + torch.tensor([0.2, 0.0]), exact + 1.0
+    heads = {64: torch.stack([stuck, good, far], dim=1)}
+    monkeypatch.setattr(s, "propose_many", lambda targets, n: heads[len(targets)])
+    real, calls = refinement.refine_answers, []
+
+    def refine_all_but_stuck(scenario, configs, targets, ok, **kw):
+        calls.append(len(configs))
+        q, passed = real(scenario, configs, targets, ok, **kw)
+        is_stuck = (configs - stuck[: len(configs)]).abs().amax(-1) < 1e-6 if len(configs) == 64 \
+            else torch.zeros(len(configs), dtype=torch.bool)
+        return torch.where(is_stuck[:, None], configs, q), passed & ~is_stuck
+
+    monkeypatch.setattr(refinement, "refine_answers", refine_all_but_stuck)
+    configs, ok = s.sample(T, refine=True)
+    assert bool(ok.all()) and torch.equal(scn.check(configs, T).ok, ok)
+    # head 0 for all 64, then head 1 for the 64 still failing; head 2 never needed
+    assert calls == [64, 64]
+    assert torch.allclose(configs, exact, atol=1e-4)

@@ -68,3 +68,32 @@ def test_each_head_starts_at_its_own_home():
         ConfigNet(3, LO, HI, (True, False), (8,), home=homes[:2], heads=3)
     with pytest.raises(InvalidInputError, match="heads"):
         ConfigNet(3, LO, HI, (True, False), (8,), heads=0)
+
+
+def test_angular_output_follows_the_circle_inside_its_limits_and_passes_gradient():
+    lo, hi = torch.tensor([-2.9]), torch.tensor([2.9])
+    head = BoundedHead(lo, hi, (False,), "sin", angular=(True,))
+    assert head.raw_dim == 2 and head.angular == (True,)
+    a = torch.linspace(-math.pi, math.pi, 721)
+    q = head(torch.stack([torch.cos(a), torch.sin(a)], -1))[:, 0]
+    assert bool((q >= lo).all()) and bool((q <= hi).all())
+    inside = a.abs() <= 2.9
+    assert torch.allclose(q[inside], a[inside], atol=1e-5)  # mid-range 0: the raw direction's angle
+    assert torch.allclose(q[~inside].abs(), torch.tensor(2.9))  # the gap is clamped to a limit
+    # straight-through at the limit: a clamped answer still feels the loss (and can come back)
+    raw = torch.tensor([[-1.0, 0.01]], requires_grad=True)
+    head(raw)[0, 0].backward()
+    assert float(raw.grad.abs().sum()) > 0
+    # offset range: the angle is measured from mid-range; raw_of/embed invert it
+    shifted = BoundedHead(torch.tensor([-0.5]), torch.tensor([5.0]), (False,), "clamp", angular=(True,))
+    q = torch.tensor([4.0])
+    assert torch.allclose(shifted(shifted.raw_of(q)), q, atol=1e-5)
+    assert torch.allclose(shifted.embed(q[None]), shifted.raw_of(q)[None], atol=1e-6)
+
+
+def test_angular_outputs_keep_their_random_start():
+    net = ConfigNet(3, torch.tensor([-2.9, -1.0]), torch.tensor([2.9, 1.0]), (False, False), (32,),
+                    home=torch.tensor([0.0, 0.5]), home_scale=0.0, angular=(True, False))
+    q = net(torch.randn(64, 3))[:, 0]
+    assert torch.allclose(q[:, 1], torch.full((64,), 0.5), atol=1e-5)
+    assert float(q[:, 0].detach().std()) > 0

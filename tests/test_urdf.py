@@ -145,3 +145,17 @@ def test_cli_train_on_a_urdf_then_evaluate(tmp_path, capsys):
     assert "rotation error (deg)" in capsys.readouterr().out
     assert main(["train", "--urdf", str(example_urdf(UR5[0])), "--out", str(tmp_path / "x")]) == 2
     assert "--urdf and --end-link go together" in capsys.readouterr().err
+
+
+def test_panda_scenario_answers_its_long_revolute_joints_as_angles_and_spreads_head_homes():
+    scn = ReachScenario(rk.robot_from_urdf(example_urdf(PANDA[0]), PANDA[1]))
+    assert scn.robot.revolute == (True,) * 7
+    # ±166° joints (1, 3, 5, 7) are angles; the shoulder (±101°), elbow and wrist pitch are not
+    assert scn.angular == (True, False, True, False, True, False, True)
+    homes = scn.homes(8)
+    assert homes.shape == (8, 7) and torch.equal(homes[0], scn.home)
+    assert bool((homes >= scn.lower).all()) and bool((homes <= scn.upper).all())
+    assert float(torch.cdist(homes, homes).add(torch.eye(8) * 9).min()) > 0.5  # spread out
+    assert torch.equal(scn.homes(8), homes)  # fixed seed
+    mobile = rk.robot_from_urdf(example_urdf(PANDA[0]), PANDA[1], mobile=True)
+    assert mobile.revolute == (True, False, False, *(True,) * 7)

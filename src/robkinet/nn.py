@@ -35,6 +35,10 @@ class BoundedHead(nn.Module):
     * A periodic coordinate (a joint whose limits span at least [−π, π]) takes two raw
       outputs ``(c, s)`` and becomes ``atan2(s, c)`` in (−π, π]: no seam anywhere, and every
       orientation of the joint is reachable.
+    * An ``angular`` coordinate that is not periodic (a revolute joint with most of a turn,
+      e.g. the Panda's ±166°) also takes ``(c, s)``: it becomes ``mid + atan2(s, c)``, clamped
+      into its limits with a straight-through gradient, so the answer can follow a target
+      round the circle (a hand's roll) and only the gap between the limits is cut out.
     * A bounded coordinate takes one raw output ``u`` and becomes
       ``mid + half · sin(u)`` (``bound="sin"``, reaches both limits at finite ``u``) or
       ``mid + half · tanh(u)`` (``bound="tanh"``, the limits are asymptotes), or
@@ -45,7 +49,7 @@ class BoundedHead(nn.Module):
     """
 
     def __init__(self, lower: torch.Tensor, upper: torch.Tensor, periodic: tuple[bool, ...],
-                 bound: str = "sin"):
+                 bound: str = "sin", angular: tuple[bool, ...] | None = None):
         super().__init__()
         if bound not in BOUNDS:
             raise InvalidInputError(f"unknown bound {bound!r}; valid: {', '.join(BOUNDS)}")
@@ -62,32 +66,44 @@ class BoundedHead(nn.Module):
                 raise InvalidInputError(f"output {i} is periodic but its limits "
                                         f"[{float(lower[i]):.4f}, {float(upper[i]):.4f}] do not "
                                         "span [-pi, pi]")
-        self.raw_dim = sum(2 if p else 1 for p in self.periodic)
+        self.angular = tuple(bool(a) or p for a, p in
+                             zip(angular if angular is not None else self.periodic, self.periodic,
+                                 strict=True))
+        self.raw_dim = sum(2 if a else 1 for a in self.angular)
         self.out_dim = len(self.periodic)
 
     def forward(self, raw: torch.Tensor) -> torch.Tensor:
         squash = {"sin": torch.sin, "tanh": torch.tanh, "clamp": _identity}[self.bound]
         outs, j = [], 0
-        for i, p in enumerate(self.periodic):
-            if p:
-                outs.append(torch.atan2(raw[..., j + 1], raw[..., j]))
+        for i, (p, a) in enumerate(zip(self.periodic, self.angular, strict=True)):
+            if a:
+                angle = torch.atan2(raw[..., j + 1], raw[..., j])
+                outs.append(angle if p else self.mid[i] + angle)
                 j += 2
             else:
                 outs.append(self.mid[i] + self.half_range[i] * squash(raw[..., j]))
                 j += 1
         q = torch.stack(outs, dim=-1)
-        # the clamp keeps the guarantee exact (sin/tanh: against rounding; clamp: the bound
-        # itself); for "clamp" the gradient passes straight through it
+        # the clamp keeps the guarantee exact (sin/tanh: against rounding; clamp and angular
+        # outputs: the bound itself, with the gradient passing straight through it)
         clamped = torch.clamp(q, self.lower, self.upper)
-        return q + (clamped - q).detach() if self.bound == "clamp" else clamped
+        if self.bound == "clamp":
+            return q + (clamped - q).detach()
+        if self.angular == self.periodic:
+            return clamped
+        through = torch.tensor([a and not p for p, a in zip(self.periodic, self.angular, strict=True)],
+                               device=q.device)
+        return torch.where(through, q + (clamped - q).detach(), clamped)
 
     def embed(self, q: torch.Tensor) -> torch.Tensor:
         """Configurations ``(..., out_dim)`` → ``(..., raw_dim)`` without seams: a periodic
-        coordinate becomes (cos, sin), a bounded one its offset from mid-range over half-range."""
+        coordinate becomes (cos, sin) (an angular one: of its offset from mid-range), a bounded
+        one its offset from mid-range over half-range."""
         parts = []
-        for i, p in enumerate(self.periodic):
-            if p:
-                parts += [torch.cos(q[..., i]), torch.sin(q[..., i])]
+        for i, (p, a) in enumerate(zip(self.periodic, self.angular, strict=True)):
+            if a:
+                x = q[..., i] if p else q[..., i] - self.mid[i]
+                parts += [torch.cos(x), torch.sin(x)]
             else:
                 parts.append((q[..., i] - self.mid[i]) / self.half_range[i])
         return torch.stack(parts, dim=-1)
@@ -96,9 +112,10 @@ class BoundedHead(nn.Module):
         """A raw vector ``(raw_dim,)`` that the head maps to configuration ``q (out_dim,)``."""
         q = torch.as_tensor(q, dtype=self.mid.dtype)
         raw = []
-        for i, p in enumerate(self.periodic):
-            if p:
-                raw += [torch.cos(q[i]), torch.sin(q[i])]
+        for i, (p, a) in enumerate(zip(self.periodic, self.angular, strict=True)):
+            if a:
+                x = q[i] if p else q[i] - self.mid[i]
+                raw += [torch.cos(x), torch.sin(x)]
                 continue
             x = ((q[i] - self.mid[i]) / self.half_range[i]).clamp(-0.999, 0.999)
             raw.append({"sin": torch.asin, "tanh": torch.atanh, "clamp": _identity}[self.bound](x))
@@ -119,12 +136,12 @@ class ConfigNet(nn.Module):
 
     def __init__(self, feature_dim: int, lower, upper, periodic, hidden: tuple[int, ...],
                  activation: str = "silu", bound: str = "clamp", home=None,
-                 home_scale: float = 0.1, heads: int = 1):
+                 home_scale: float = 0.1, heads: int = 1, angular=None):
         super().__init__()
         if int(heads) < 1:
             raise InvalidInputError(f"heads: expected >= 1, got {heads}")
         self.heads = int(heads)
-        self.head = BoundedHead(lower, upper, periodic, bound)
+        self.head = BoundedHead(lower, upper, periodic, bound, angular)
         self.body = mlp(feature_dim, hidden, self.heads * self.head.raw_dim, activation)
         if home is not None:
             self.start_at(home, home_scale)
@@ -134,8 +151,8 @@ class ConfigNet(nn.Module):
         """Make the untrained network answer ≈ ``home`` for every input: ``(out_dim,)`` for
         every head, or ``(heads, out_dim)``, one per head.
 
-        For the bounded (non-periodic) outputs the last layer's bias becomes ``home``'s raw
-        vector and its weights shrink by ``scale``; periodic outputs keep their random start
+        For the bounded (non-angular) outputs the last layer's bias becomes ``home``'s raw
+        vector and its weights shrink by ``scale``; angular outputs keep their random start
         (pinning them too would leave a winding defect — a point where the angle is undefined
         — inside the workspace). Training then moves every target's answer away from one common,
         non-singular configuration, so all of them descend into the same solution branch
@@ -148,14 +165,14 @@ class ConfigNet(nn.Module):
             raise InvalidInputError(f"home: expected ({self.heads}, {self.head.out_dim}) or "
                                     f"({self.head.out_dim},), got {tuple(home.shape)}")
         last, r = self.body[-1], self.head.raw_dim
-        rows = [j for j, p in enumerate(self._raw_periodic()) if not p]
+        rows = [j for j, a in enumerate(self._raw_angular()) if not a]
         for k in range(self.heads):
             idx = [k * r + j for j in rows]
             last.weight[idx] *= scale
             last.bias[idx] = self.head.raw_of(home[k]).to(last.bias)[rows]
 
-    def _raw_periodic(self) -> list[bool]:
-        return [p for p in self.head.periodic for _ in range(2 if p else 1)]
+    def _raw_angular(self) -> list[bool]:
+        return [a for a in self.head.angular for _ in range(2 if a else 1)]
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
         raw = self.body(features)

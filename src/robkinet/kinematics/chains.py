@@ -44,6 +44,11 @@ class Chain:
         return self._lo.numel()
 
     @property
+    def revolute(self) -> tuple[bool, ...]:
+        """Per joint: True for a revolute joint (an angle, radians), False for a prismatic one."""
+        return (True,) * self.dof
+
+    @property
     def joint_limits(self) -> tuple[torch.Tensor, torch.Tensor]:
         """``(lower, upper)``, each ``(dof,)`` float64 tensors (copies; radians or metres)."""
         return self._lo.clone(), self._hi.clone()
@@ -230,6 +235,10 @@ class MobileBaseArm(Chain):
 
     def _buffers(self):
         return {**super()._buffers(), "T_base_mount": self.T_base_mount}
+
+    @property
+    def revolute(self):
+        return (True, False, False, *self.arm.revolute)
 
     def base_pose(self, base: torch.Tensor) -> torch.Tensor:
         """``base (..., 3)`` = (ψ, x, y) → ``T_world_base (..., 4, 4)``."""

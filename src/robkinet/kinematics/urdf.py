@@ -71,6 +71,10 @@ class UrdfChain(Chain):
         self.path, self.end_link, self.base_link = str(path), end_link, base_link
         self.name = f"{path.stem}:{end_link}"
 
+    @property
+    def revolute(self):
+        return tuple(j.joint_type == "revolute" for j in self._pk_chain.get_joints())
+
     def _chain_like(self, q: torch.Tensor):
         key = (q.dtype, q.device)
         if key not in self._pk_cache:

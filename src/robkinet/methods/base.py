@@ -33,6 +33,11 @@ class Sampler:
         self.scenario: Scenario | None = None
         self.config: TrainConfig | None = None
 
+    @property
+    def heads(self) -> int:
+        """Distinct answers per target from one call (a multi-head network's heads; else 1)."""
+        return 1
+
     # -- lifecycle ---------------------------------------------------------------
     def setup(self, scenario: Scenario, config: TrainConfig) -> Sampler:
         """Build the method for ``scenario`` with ``config`` (seeded by ``config.seed``)."""
@@ -133,7 +138,9 @@ class Sampler:
         network (``heads`` >= K), or K independent proposals of a stochastic sampler.
 
         ``refine=True`` polishes every answer with a few Levenberg–Marquardt steps
-        (:func:`robkinet.refine.refine`) before the check.
+        (:func:`robkinet.refine.refine`) before the check; a multi-head network's target whose
+        refined answer still fails has its other heads refined in turn, best first, until one
+        passes (with ``n``: every head is refined).
         """
         from .. import refine as refinement
 
@@ -172,4 +179,28 @@ class Sampler:
                 ok[todo[passed]] = True
             if refine:
                 configs, ok = refinement.refine_answers(self.scenario, configs, targets, ok)
+                if self.heads > 1:
+                    self._refine_other_heads(targets, configs, ok)
         return configs, ok
+
+    def _refine_other_heads(self, targets, configs, ok) -> None:
+        """In place: for targets whose refined answer fails, refine their other heads in rank
+        order (the best-ranked one was refined already) and keep the first that passes."""
+        from .. import refine as refinement
+
+        todo = (~ok).nonzero().flatten()
+        if todo.numel() == 0:
+            return
+        cand = self.propose_many(targets[todo], self.heads)
+        order, _ = self.rank(cand, targets[todo])
+        cand = cand.gather(1, order[..., None].expand_as(cand))
+        left = torch.ones(len(todo), dtype=torch.bool, device=ok.device)
+        for j in range(1, cand.shape[1]):
+            idx = left.nonzero().flatten()
+            if idx.numel() == 0:
+                break
+            q, passed = refinement.refine_answers(self.scenario, cand[idx, j], targets[todo[idx]],
+                                                  torch.zeros_like(idx, dtype=torch.bool))
+            configs[todo[idx[passed]]] = q[passed]
+            ok[todo[idx[passed]]] = True
+            left[idx[passed]] = False

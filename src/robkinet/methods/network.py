@@ -26,12 +26,16 @@ class NetworkSampler(Sampler):
         self.net = ConfigNet(scn.feature_dim, scn.lower, scn.upper, scn.periodic, cfg.hidden,
                              cfg.activation, cfg.bound,
                              home=scn.homes(cfg.heads) if cfg.start_at_home else None,
-                             heads=cfg.heads).to(self.device)
+                             heads=cfg.heads, angular=scn.angular).to(self.device)
         self.optimizer = torch.optim.AdamW(self.net.parameters(), lr=cfg.lr,
                                            weight_decay=cfg.weight_decay)
         steps_per_epoch = math.ceil(cfg.n_train / cfg.batch_size)
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(
             self.optimizer, lr_lambda=lr_schedule(cfg, steps_per_epoch))
+
+    @property
+    def heads(self):
+        return self.net.heads
 
     def propose_many(self, targets, n):
         if n > self.net.heads:

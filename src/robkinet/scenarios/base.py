@@ -77,17 +77,23 @@ class Scenario:
     rotation_tolerance: float | None = None
 
     def __init__(self, robot: Chain, output_names: tuple[str, ...], lower: torch.Tensor,
-                 upper: torch.Tensor, periodic: tuple[bool, ...], home=None):
+                 upper: torch.Tensor, periodic: tuple[bool, ...], home=None,
+                 angular: tuple[bool, ...] | None = None):
         self.robot = robot
         self.output_names = tuple(output_names)
         self.lower = torch.as_tensor(lower, dtype=torch.float64)
         self.upper = torch.as_tensor(upper, dtype=torch.float64)
         self.periodic = tuple(bool(p) for p in periodic)
+        #: outputs a network answers as an angle (cos, sin) — the periodic ones and those a
+        #: scenario marks (revolute joints with most of a turn; see :class:`~robkinet.nn.BoundedHead`)
+        self.angular = tuple(bool(a) or p for a, p in
+                             zip(angular if angular is not None else self.periodic, self.periodic,
+                                 strict=False))  # lengths checked below
         #: a generic (non-singular) configuration where learned samplers start, ``(out_dim,)``
         self.home = (torch.as_tensor(home, dtype=torch.float64) if home is not None
                      else (self.lower + self.upper) / 2)
         if not (len(self.output_names) == self.lower.numel() == self.upper.numel()
-                == len(self.periodic)):
+                == len(self.periodic) == len(self.angular)):
             raise InvalidInputError("output names, limits and periodic flags must match in length")
 
     # -- sizes -----------------------------------------------------------------

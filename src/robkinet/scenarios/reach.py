@@ -27,6 +27,11 @@ __all__ = ["ReachScenario", "urdf_spec", "urdf_scenario", "URDF_PREFIX"]
 URDF_PREFIX = "urdf:"
 #: configurations drawn once (fixed seed) to measure the workspace's size for the features
 _REACH_SAMPLES = 4096
+#: a revolute joint with at least this range (radians) is answered as an angle, see
+#: :class:`~robkinet.nn.BoundedHead` (the Panda's ±166° joints are; its ±101° shoulder is not)
+ANGULAR_SPAN = 1.5 * math.pi
+#: candidate start configurations the heads' homes are picked from (see ReachScenario.homes)
+_HOME_CANDIDATES = 4096
 
 
 class ReachScenario(Scenario):
@@ -46,7 +51,9 @@ class ReachScenario(Scenario):
         lo, hi = chain.joint_limits
         periodic = tuple(bool(a <= -math.pi + 1e-6 and b >= math.pi - 1e-6)
                          for a, b in zip(lo.tolist(), hi.tolist(), strict=True))
-        super().__init__(chain, chain.joint_names, lo, hi, periodic)
+        angular = tuple(r and b - a >= ANGULAR_SPAN
+                        for r, a, b in zip(chain.revolute, lo.tolist(), hi.tolist(), strict=True))
+        super().__init__(chain, chain.joint_names, lo, hi, periodic, angular=angular)
         self.name = name or f"reach-{chain.name}"
         g = torch.Generator().manual_seed(0)
         u = torch.rand(_REACH_SAMPLES, chain.dof, generator=g, dtype=torch.float64)
@@ -54,6 +61,26 @@ class ReachScenario(Scenario):
             p = chain._forward(lo + (hi - lo) * u)[..., :3, 3]
         #: largest distance of the end effector from the base origin over random configurations
         self.reach = float(torch.linalg.vector_norm(p, dim=-1).max().clamp_min(1e-3))
+
+    def homes(self, k):
+        """Head 0 starts at mid-range (:attr:`home`); the others at configurations spread over
+        the inner 60 % of every joint's range (the full turn for periodic joints) by
+        farthest-point sampling in range-normalised coordinates from a fixed-seed draw, so that
+        heads descend into different solution branches."""
+        k = int(k)
+        span = self.upper - self.lower
+        g = torch.Generator().manual_seed(0)
+        u = torch.rand(_HOME_CANDIDATES, self.out_dim, generator=g, dtype=torch.float64)
+        inner = torch.tensor([0.0 if p else 0.2 for p in self.periodic], dtype=torch.float64)
+        cand = self.lower + span * (inner + (1 - 2 * inner) * u)
+        chosen = [self.home]
+        dist = torch.full((len(cand),), math.inf, dtype=torch.float64)
+        while len(chosen) < k:
+            d = (cand - chosen[-1]) / span
+            d = torch.where(torch.tensor(self.periodic), torch.remainder(d + 0.5, 1.0) - 0.5, d)
+            dist = torch.minimum(dist, d.norm(dim=-1))
+            chosen.append(cand[int(dist.argmax())])
+        return torch.stack(chosen[:k])
 
     def _sample_labelled(self, n, generator):
         u = torch.rand(n, self.out_dim, generator=generator, dtype=torch.float64)
