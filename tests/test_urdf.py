@@ -60,6 +60,18 @@ def test_urdf_chain_batch_shapes_dtypes_and_gradients():
     assert qq.grad is not None and bool(torch.isfinite(qq.grad).all()) and float(qq.grad.abs().sum()) > 0
 
 
+@pytest.mark.parametrize("rel, end, base", [(*PANDA[:2], None), (*PANDA[:2], "panda_link2"),
+                                             (*UR5[:2], None), (*UR5[:2], "shoulder_link")])
+def test_product_form_fk_equals_pytorch_kinematics(rel, end, base):
+    chain = rk.robot_from_urdf(example_urdf(rel), end, base)
+    q = random_q(chain, (50,), seed=7)
+    pk_chain = chain._pk_chain
+    ref = pk_chain.forward_kinematics_tensor(q)[int(pk_chain.get_frame_indices(end)[0])]
+    assert float((chain._forward(q) - ref).abs().max()) < 1e-12
+    J_pk = pk_chain.jacobian_tensor(q)
+    assert float((chain.jacobian(q)[1] - J_pk).abs().max()) < 1e-12
+
+
 @pytest.mark.parametrize("mobile", [False, True])
 def test_panda_jacobian_matches_finite_differences(mobile):
     chain = rk.robot_from_urdf(example_urdf(PANDA[0]), PANDA[1], mobile=mobile)

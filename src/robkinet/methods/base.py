@@ -120,9 +120,11 @@ class Sampler:
         n, k, d = candidates.shape
         flat_t = targets.repeat_interleave(k, dim=0)
         flat_c = candidates.reshape(n * k, d)
-        ok = self.scenario.check(flat_c, flat_t).ok.view(n, k)
-        score = torch.nan_to_num(self.scenario.loss(flat_c, flat_t).view(n, k).double(),
-                                 nan=float("inf"))
+        res = self.scenario.check(flat_c, flat_t)
+        ok = res.ok.view(n, k)
+        with torch.no_grad():  # the loss from the check's errors: no second pass of kinematics
+            loss = self.scenario._loss_from_errors(flat_c, res.position_error, res.rotation_error)
+        score = torch.nan_to_num(loss.view(n, k).double(), nan=float("inf"))
         order = torch.where(ok, score, score + 1e6).argsort(dim=1, stable=True)
         return order, ok.gather(1, order)
 

@@ -152,9 +152,9 @@ class AmmrDC(AmmrScenario):
         _, pos, rot, _ = self.best_branch(configs, targets)
         return pos, rot
 
-    def _loss(self, configs, targets):
-        _, pos, rot, _ = self.best_branch(configs, targets)
-        return pos + ROT_WEIGHT * rot + self.ws.base_violation(configs[..., 1:3], BASE_SLACK)
+    def _loss_from_errors(self, configs, position_error, rotation_error):
+        return (position_error + ROT_WEIGHT * rotation_error
+                + self.ws.base_violation(configs[..., 1:3], BASE_SLACK))
 
     def _check(self, configs, targets):
         _, pos, rot, arm_inside = self.best_branch(configs, targets)
@@ -190,10 +190,9 @@ class AmmrWBC(AmmrScenario):
     def _task_error(self, configs, targets):
         return pose_error(self.robot._forward(configs), targets)
 
-    def _loss(self, configs, targets):
-        pos, rot = self._task_error(configs, targets)
-        return (pos + ROT_WEIGHT * rot + self.ws.base_violation(configs[..., 1:3], BASE_SLACK)
-                + self.limit_violation(configs))
+    def _loss_from_errors(self, configs, position_error, rotation_error):
+        return (position_error + ROT_WEIGHT * rotation_error
+                + self.ws.base_violation(configs[..., 1:3], BASE_SLACK) + self.limit_violation(configs))
 
     def _check(self, configs, targets):
         res = super()._check(configs, targets)

@@ -209,6 +209,13 @@ class Scenario:
         raise NotImplementedError
 
     def _loss(self, configs: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+        return self._loss_from_errors(configs, *self._task_error(configs, targets))
+
+    def _loss_from_errors(self, configs: torch.Tensor, position_error: torch.Tensor,
+                          rotation_error: torch.Tensor) -> torch.Tensor:
+        """The per-pair loss ``(n,)`` from the task errors of ``configs`` (the ones
+        :meth:`_task_error` and the check give) plus the scenario's penalties on ``configs``;
+        ranking answers reuses the check's errors through it instead of redoing kinematics."""
         raise NotImplementedError
 
     def _sample_labelled(self, n: int, generator: torch.Generator

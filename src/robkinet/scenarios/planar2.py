@@ -74,9 +74,8 @@ class Planar2(Scenario):
     def _task_error(self, configs, targets):
         return pose_error(self.robot._forward(configs), targets)
 
-    def _loss(self, configs, targets):
-        pos, _ = self._task_error(configs, targets)
-        return pos + self.limit_violation(configs)
+    def _loss_from_errors(self, configs, position_error, rotation_error):
+        return position_error + self.limit_violation(configs)
 
     def solutions(self, targets: torch.Tensor) -> torch.Tensor:
         """Closed-form IK: ``targets (n, 4, 4)`` → ``(n, 2, 2)``, both elbows (θ2 ≥ 0 first).

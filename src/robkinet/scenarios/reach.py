@@ -95,9 +95,8 @@ class ReachScenario(Scenario):
     def _task_error(self, configs, targets):
         return pose_error(self.robot._forward(configs), targets)
 
-    def _loss(self, configs, targets):
-        pos, rot = self._task_error(configs, targets)
-        return pos + ROT_WEIGHT * rot + self.limit_violation(configs)
+    def _loss_from_errors(self, configs, position_error, rotation_error):
+        return position_error + ROT_WEIGHT * rotation_error + self.limit_violation(configs)
 
     def target_from_values(self, values):
         if len(values) not in (3, 6) or not all(math.isfinite(v) for v in values):
