@@ -33,18 +33,19 @@ IKFLOW = {"raw": (7.6, 1.26), "refined": (0.66, 0.61)}
 
 
 def describe(label, scn, configs, T, seconds):
+    """One line: mean / median errors, shares within 1 mm & 1° and 0.01 mm & 0.01°, time."""
     res = scn.check(configs, T)
     pe, re = 1e3 * res.position_error.double(), torch.rad2deg(res.rotation_error.double())
     tight = 100 * float((res.ok & (pe <= 0.01) & (re <= 0.01)).double().mean())
     print(f"  {label:<28} mean {float(pe.mean()):8.3f} mm {float(re.mean()):7.3f} deg | median "
           f"{float(pe.median()):8.3f} mm {float(re.median()):7.3f} deg | within 1 mm & 1 deg "
           f"{100 * res.accuracy:6.2f} % | within 0.01 mm & 0.01 deg {tight:6.2f} % "
-          f"| {1e6 * seconds / len(T):.0f} us/solution")
+          + (f"| {1e6 * seconds / len(T):.0f} us/solution" if seconds == seconds else ""))
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--run", default="runs/urdf/panda-100")
+    ap.add_argument("--run", default="runs/urdf/panda-h8")
     ap.add_argument("--targets", type=int, default=2000)
     ap.add_argument("--iterations", type=int, nargs="+", default=[3, 10])
     ap.add_argument("--train-epochs", type=int, default=0, help="train the run first if missing")
@@ -69,18 +70,27 @@ def main() -> None:
     print(f"Panda (URDF, 7 DOF) RobKiNet from {run} ({which}; {trained}); {args.targets} held-out "
           f"targets (FK of uniform configurations); torch threads {torch.get_num_threads()}")
     T = scn.sample_targets(args.targets, seed=HELD_OUT_SEED)
+    heads = sampler.heads
+    if heads > 1:  # each head on its own: the figure comparable with one IKFlow sample
+        every = sampler.propose_many(T, heads)
+        for k in range(heads):
+            describe(f"head {k} alone (no check)", scn, every[:, k], T, float("nan"))
     t0 = time.perf_counter()
     raw, _ = sampler.sample(T)
     t_raw = time.perf_counter() - t0
-    describe("RobKiNet", scn, raw, T, t_raw)
+    describe("RobKiNet sample()" + (f" (best of {heads})" if heads > 1 else ""), scn, raw, T, t_raw)
     for k in args.iterations:
         t0 = time.perf_counter()
         q = refine(scn, raw, T, iterations=k)
-        describe(f"RobKiNet + refine ({k} it.)", scn, q, T, t_raw + time.perf_counter() - t0)
+        describe(f"  + refine ({k} it.)", scn, q, T, t_raw + time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    q, _ = sampler.sample(T, refine=True)
+    describe("sample(refine=True)" + (" (other heads if needed)" if heads > 1 else ""), scn, q, T,
+             time.perf_counter() - t0)
     print(f"  IKFlow (published, Panda)    mean {IKFLOW['raw'][0]:8.3f} mm {IKFLOW['raw'][1]:7.3f} deg "
           f"raw; {IKFLOW['refined'][0]:.2f} mm {IKFLOW['refined'][1]:.2f} deg refined")
-    print("  (IKFlow's figures as quoted in issue 7, not re-measured here; RobKiNet gives one "
-          "deterministic answer per target)")
+    print("  (IKFlow's figures as quoted in issue 7, not re-measured here; each is the mean over "
+          "its samples, like one head alone here)")
 
 
 if __name__ == "__main__":

@@ -171,3 +171,14 @@ def test_panda_scenario_answers_its_long_revolute_joints_as_angles_and_spreads_h
     assert torch.equal(scn.homes(8), homes)  # fixed seed
     mobile = rk.robot_from_urdf(example_urdf(PANDA[0]), PANDA[1], mobile=True)
     assert mobile.revolute == (True, False, False, *(True,) * 7)
+
+
+def test_example_robot_data_files_have_a_portable_scenario_name():
+    spec = urdf_spec("example-robot-data:" + PANDA[0], PANDA[1])
+    assert spec == f"urdf:example-robot-data:{PANDA[0]}#{PANDA[1]}"  # no machine's path in it
+    portable = rk.scenario(spec)
+    local = rk.scenario(urdf_spec(example_urdf(PANDA[0]), PANDA[1]))
+    q = random_q(local.robot, (5,), seed=8)
+    assert torch.equal(portable.robot.forward(q), local.robot.forward(q))
+    with pytest.raises(rk.InvalidInputError, match="no nothing.urdf in example-robot-data"):
+        rk.scenario(urdf_spec("example-robot-data:nothing.urdf", "tool0"))

@@ -205,7 +205,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     g = t.add_argument_group("a URDF robot instead of a named scenario (needs robkinet[urdf]): "
                              "reach 6-D poses, targets from FK of random configurations")
-    g.add_argument("--urdf", metavar="FILE", help="URDF file")
+    g.add_argument("--urdf", metavar="FILE", help="URDF file, or example-robot-data:RELATIVE/PATH "
+                   "for one shipped by that package (e.g. example-robot-data:panda_description/"
+                   "urdf/panda.urdf)")
     g.add_argument("--end-link", metavar="NAME", help="end-effector link of the chain")
     g.add_argument("--base-link", metavar="NAME", help="base link of the chain [the URDF's root]")
     g.add_argument("--mobile", action="store_true", help="mount the arm on the planar base (psi, x, y)")

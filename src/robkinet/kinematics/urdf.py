@@ -16,7 +16,7 @@ import torch
 from ..errors import InvalidInputError, RobkinetError, UnknownNameError
 from .chains import Chain, MobileBaseArm, mount_offset
 
-__all__ = ["UrdfChain", "robot_from_urdf", "example_urdf"]
+__all__ = ["UrdfChain", "robot_from_urdf", "example_urdf", "resolve_urdf", "EXAMPLE_PREFIX"]
 
 
 def _pk():
@@ -42,7 +42,7 @@ class UrdfChain(Chain):
 
     def __init__(self, path: str | Path, end_link: str, base_link: str | None = None):
         pk = _pk()
-        path = Path(path)
+        path = resolve_urdf(path)
         try:
             text = path.read_bytes()
         except OSError as exc:
@@ -214,6 +214,18 @@ def robot_from_urdf(path: str | Path, end_link: str, base_link: str | None = Non
 
     lo, hi = base_limits if base_limits is not None else AMMR_BASE_LIMITS
     return MobileBaseArm(arm, mount_offset(mount_height), lo, hi, name=f"mobile-{arm.name}")
+
+
+#: a URDF path beginning with this names a file of the installed example-robot-data package,
+#: e.g. ``"example-robot-data:panda_description/urdf/panda.urdf"`` (the same on every machine)
+EXAMPLE_PREFIX = "example-robot-data:"
+
+
+def resolve_urdf(path: str | Path) -> Path:
+    """The file a URDF path names: ``EXAMPLE_PREFIX + relative`` → :func:`example_urdf`, else
+    the path itself."""
+    text = str(path)
+    return example_urdf(text[len(EXAMPLE_PREFIX):]) if text.startswith(EXAMPLE_PREFIX) else Path(path)
 
 
 def example_urdf(relative: str) -> Path:

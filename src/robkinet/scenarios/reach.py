@@ -108,10 +108,15 @@ class ReachScenario(Scenario):
 
 def urdf_spec(path: str | Path, end_link: str, base_link: str | None = None,
               mobile: bool = False) -> str:
-    """The scenario name of a URDF robot: ``"urdf:/abs/path.urdf#END[#base=BASE][#mobile]"``."""
+    """The scenario name of a URDF robot: ``"urdf:/abs/path.urdf#END[#base=BASE][#mobile]"``
+    (a file of example-robot-data may be named ``example-robot-data:RELATIVE/PATH.urdf``, which
+    stays as it is, so the name works on any machine with the package)."""
     if not end_link or "#" in end_link or (base_link and "#" in base_link):
         raise InvalidInputError("URDF link names must be non-empty and contain no '#'")
-    path = Path(path).expanduser().resolve()
+    from ..kinematics.urdf import EXAMPLE_PREFIX
+
+    if not str(path).startswith(EXAMPLE_PREFIX):  # a package file keeps its portable name
+        path = Path(path).expanduser().resolve()
     if "#" in str(path):
         raise InvalidInputError(f"URDF path must not contain '#': {path}")
     return (f"{URDF_PREFIX}{path}#{end_link}" + (f"#base={base_link}" if base_link else "")
