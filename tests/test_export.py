@@ -25,6 +25,13 @@ def _samplers():
     yield "ammr-dc", rk.pretrained("ammr-dc")
     cfg = rk.TrainConfig(scenario="ammr-wbc", hidden=(32, 32), seed=3)
     yield "ammr-wbc", rk.make_sampler("robkinet").setup(rk.scenario("ammr-wbc"), cfg)
+    try:  # a URDF robot with angular outputs (the Panda's ±166° joints) and two heads
+        import pytorch_kinematics  # noqa: F401
+    except ImportError:
+        return
+    spec = "urdf:example-robot-data:panda_description/urdf/panda.urdf#panda_hand"
+    cfg = rk.TrainConfig(scenario=spec, hidden=(32, 32), heads=2, seed=4)
+    yield "panda", rk.make_sampler("robkinet").setup(rk.scenario(spec), cfg)
 
 
 @pytest.mark.parametrize("name, sampler", list(_samplers()), ids=lambda x: x if isinstance(x, str) else "")

@@ -70,6 +70,9 @@ class BoundedHead(nn.Module):
                              zip(angular if angular is not None else self.periodic, self.periodic,
                                  strict=True))
         self.raw_dim = sum(2 if a else 1 for a in self.angular)
+        # angular, non-periodic outputs: clamped with a straight-through gradient whatever the bound
+        self.register_buffer("through", torch.tensor(
+            [a and not p for p, a in zip(self.periodic, self.angular, strict=True)]), persistent=False)
         self.out_dim = len(self.periodic)
 
     def forward(self, raw: torch.Tensor) -> torch.Tensor:
@@ -91,9 +94,7 @@ class BoundedHead(nn.Module):
             return q + (clamped - q).detach()
         if self.angular == self.periodic:
             return clamped
-        through = torch.tensor([a and not p for p, a in zip(self.periodic, self.angular, strict=True)],
-                               device=q.device)
-        return torch.where(through, q + (clamped - q).detach(), clamped)
+        return torch.where(self.through, q + (clamped - q).detach(), clamped)
 
     def embed(self, q: torch.Tensor) -> torch.Tensor:
         """Configurations ``(..., out_dim)`` → ``(..., raw_dim)`` without seams: a periodic
