@@ -2,14 +2,15 @@
 ``panda_hand``): position and rotation error on held-out 6-D targets, without and with
 refinement, beside IKFlow's published Panda figures.
 
-The run is a short one (trained single-threaded in minutes, not the hours a paper budget
-takes); train it first if ``--run`` holds none, e.g.
+The runs behind the README's figures (1 torch thread each):
 
-    OMP_NUM_THREADS=1 nice -n 10 robkinet train --urdf PANDA_URDF --end-link panda_hand \\
-        --epochs 100 --seed 0 --threads 1 --out runs/urdf/panda-100
+    OMP_NUM_THREADS=1 robkinet train --urdf example-robot-data:panda_description/urdf/panda.urdf \
+        --end-link panda_hand --redraw-targets --grad-pca 0 --lr 1e-3 --epochs 1200 --seed 0 \
+        --threads 1 --heads 8 --batch-size 128 --out runs/urdf/panda-h8
+    (one head: --heads 1 --batch-size 64 --out runs/urdf/panda-h1)
 
-(or pass ``--train-epochs N`` here). Usage:
-OMP_NUM_THREADS=1 python benchmarks/panda_urdf.py [--run runs/urdf/panda-100] [--targets 2000]
+(or pass ``--train-epochs N`` here for a run with the default settings). Usage:
+OMP_NUM_THREADS=1 python benchmarks/panda_urdf.py [--run runs/urdf/panda-h8] [--targets 2000]
 """
 
 from __future__ import annotations
@@ -23,7 +24,6 @@ import torch
 
 import robkinet as rk
 from robkinet.cli import HELD_OUT_SEED
-from robkinet.kinematics.urdf import example_urdf
 from robkinet.refine import refine
 from robkinet.scenarios import urdf_spec
 from robkinet.training import load_run
@@ -37,7 +37,7 @@ def describe(label, scn, configs, T, seconds):
     res = scn.check(configs, T)
     pe, re = 1e3 * res.position_error.double(), torch.rad2deg(res.rotation_error.double())
     tight = 100 * float((res.ok & (pe <= 0.01) & (re <= 0.01)).double().mean())
-    print(f"  {label:<28} mean {float(pe.mean()):8.3f} mm {float(re.mean()):7.3f} deg | median "
+    print(f"  {label:<44} mean {float(pe.mean()):8.3f} mm {float(re.mean()):7.3f} deg | median "
           f"{float(pe.median()):8.3f} mm {float(re.median()):7.3f} deg | within 1 mm & 1 deg "
           f"{100 * res.accuracy:6.2f} % | within 0.01 mm & 0.01 deg {tight:6.2f} % "
           + (f"| {1e6 * seconds / len(T):.0f} us/solution" if seconds == seconds else ""))
@@ -57,7 +57,7 @@ def main() -> None:
         if not args.train_epochs:
             raise SystemExit(f"no run in {run}: train one (see this script's docstring) or pass "
                              "--train-epochs N")
-        spec = urdf_spec(example_urdf("panda_description/urdf/panda.urdf"), "panda_hand")
+        spec = urdf_spec("example-robot-data:panda_description/urdf/panda.urdf", "panda_hand")
         cfg = rk.TrainConfig(scenario=spec, epochs=args.train_epochs, threads=args.threads)
         rk.make_sampler("robkinet").fit(rk.scenario(spec), cfg, out_dir=run, progress=False)
     sampler = load_run(run)
