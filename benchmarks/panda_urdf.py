@@ -4,8 +4,8 @@ refinement, beside IKFlow's published Panda figures.
 
 The runs behind the README's figures (1 torch thread each):
 
-    OMP_NUM_THREADS=1 robkinet train --urdf example-robot-data:panda_description/urdf/panda.urdf \
-        --end-link panda_hand --redraw-targets --grad-pca 0 --lr 1e-3 --epochs 1200 --seed 0 \
+    OMP_NUM_THREADS=1 robkinet train --urdf example-robot-data:panda_description/urdf/panda.urdf \\
+        --end-link panda_hand --redraw-targets --grad-pca 0 --lr 1e-3 --epochs 1200 --seed 0 \\
         --threads 1 --heads 8 --batch-size 128 --out runs/urdf/panda-h8
     (one head: --heads 1 --batch-size 64 --out runs/urdf/panda-h1)
 

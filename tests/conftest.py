@@ -2,6 +2,7 @@ import pytest
 import torch
 
 import robkinet as rk
+from robkinet.kinematics.transforms import vee_so3
 
 ROBOTS = ["planar2", "ur10e", "ammr9"]
 BATCH_SHAPES = [(), (1,), (3, 5)]
@@ -29,5 +30,5 @@ def fd_geometric_jacobian(chain, q, h=1e-6):
         Tp, Tm = chain._forward(q + h * e), chain._forward(q - h * e)
         dp = (Tp[:, :3, 3] - Tm[:, :3, 3]) / (2 * h)
         W = (Tp[:, :3, :3] - Tm[:, :3, :3]) / (2 * h) @ R.transpose(1, 2)
-        cols.append(torch.cat([dp, torch.stack([W[:, 2, 1], W[:, 0, 2], W[:, 1, 0]], 1)], 1))
+        cols.append(torch.cat([dp, vee_so3(W)], 1))
     return torch.stack(cols, dim=-1)

@@ -96,6 +96,17 @@ def test_closed_form_jacobians_match_finite_differences(name):
     assert torch.allclose(rk.kinematics.Chain.jacobian(chain, q)[1], J, atol=1e-12)
 
 
+@pytest.mark.parametrize("shape", BATCH_SHAPES)
+def test_jacobian_takes_any_batch_shape_and_validates(any_robot, shape):
+    q = random_q(any_robot, shape, seed=9)
+    T, J = any_robot.jacobian(q)
+    assert T.shape == (*shape, 4, 4) and J.shape == (*shape, 6, any_robot.dof)
+    flat_T, flat_J = any_robot.jacobian(q.reshape(-1, any_robot.dof))
+    assert torch.allclose(J.reshape(-1, 6, any_robot.dof), flat_J)
+    with pytest.raises(rk.InvalidInputError):
+        any_robot.jacobian(torch.full((2, any_robot.dof), float("nan"), dtype=torch.float64))
+
+
 def test_ammr9_is_base_mount_arm():
     ammr, arm = rk.robot("ammr9"), rk.robot("ur10e")
     q = random_q(ammr, (16,), seed=5)

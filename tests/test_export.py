@@ -25,13 +25,13 @@ def _samplers():
     yield "ammr-dc", rk.pretrained("ammr-dc")
     cfg = rk.TrainConfig(scenario="ammr-wbc", hidden=(32, 32), seed=3)
     yield "ammr-wbc", rk.make_sampler("robkinet").setup(rk.scenario("ammr-wbc"), cfg)
-    try:  # a URDF robot with angular outputs (the Panda's ±166° joints) and two heads
-        import pytorch_kinematics  # noqa: F401
-    except ImportError:
-        return
     spec = "urdf:example-robot-data:panda_description/urdf/panda.urdf#panda_hand"
+    try:  # a URDF robot with angular outputs (the Panda's ±166° joints) and two heads
+        panda = rk.scenario(spec)
+    except rk.RobkinetError:  # no urdf extra
+        return
     cfg = rk.TrainConfig(scenario=spec, hidden=(32, 32), heads=2, seed=4)
-    yield "panda", rk.make_sampler("robkinet").setup(rk.scenario(spec), cfg)
+    yield "panda", rk.make_sampler("robkinet").setup(panda, cfg)
 
 
 @pytest.mark.parametrize("name, sampler", list(_samplers()), ids=lambda x: x if isinstance(x, str) else "")

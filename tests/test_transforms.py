@@ -74,3 +74,12 @@ def test_exp_so3_matches_rot_z_and_log_so3_inverts_it():
     w = torch.stack([torch.zeros_like(t), torch.zeros_like(t), t], -1)
     assert torch.allclose(exp_so3(w), rot_z(t), atol=1e-12)
     assert torch.allclose(log_so3(exp_so3(w)), w, atol=1e-9)
+
+
+def test_hat_and_vee_are_inverse_and_hat_is_the_cross_product():
+    from robkinet.kinematics.transforms import hat_so3, vee_so3
+
+    w, v = torch.randn(2, 7, 3, dtype=torch.float64)
+    W = hat_so3(w)
+    assert torch.allclose(W, -W.transpose(-1, -2)) and torch.equal(vee_so3(W), w)
+    assert torch.allclose((W @ v[..., None])[..., 0], torch.linalg.cross(w, v), atol=1e-15)

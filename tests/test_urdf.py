@@ -182,3 +182,15 @@ def test_example_robot_data_files_have_a_portable_scenario_name():
     assert torch.equal(portable.robot.forward(q), local.robot.forward(q))
     with pytest.raises(rk.InvalidInputError, match="no nothing.urdf in example-robot-data"):
         rk.scenario(urdf_spec("example-robot-data:nothing.urdf", "tool0"))
+
+
+def test_angular_outputs_are_a_config_switch_and_old_runs_keep_theirs():
+    scn = rk.scenario(urdf_spec("example-robot-data:" + PANDA[0], PANDA[1]))
+    on = rk.make_sampler("robkinet").setup(scn, rk.TrainConfig(scenario=scn.name, hidden=(8,)))
+    off = rk.make_sampler("robkinet").setup(scn, rk.TrainConfig(scenario=scn.name, hidden=(8,),
+                                                                 angular=False))
+    assert on.net.head.raw_dim == 11 and off.net.head.raw_dim == 7
+    saved = rk.TrainConfig(scenario=scn.name).to_dict()
+    del saved["angular"]  # a run saved before the field existed was trained without it
+    assert rk.TrainConfig.from_saved(saved).angular is False
+    assert rk.TrainConfig.from_dict(saved).angular is True  # a user's partial config: the default

@@ -37,6 +37,9 @@ class TrainConfig:
     activation: str = _f("silu", "hidden activation: relu | tanh | silu | gelu")
     bound: str = _f("clamp", "how bounded outputs reach their limits: sin | tanh | clamp")
     start_at_home: bool = _f(True, "untrained network answers the scenario's home configuration")
+    angular: bool = _f(True, "answer revolute joints with most of a turn (>= 270 deg, where the "
+                       "scenario marks them, e.g. the Panda's) as angles (cos, sin) about mid-range "
+                       "instead of a bounded value (runs saved before this field: off)")
     heads: int = _f(1, "network output heads per target (robkinet, ann): trained winner-takes-all, "
                     "each starting at its own home; sample() answers with the best, sample(n=K) "
                     "with K of them")
@@ -136,9 +139,17 @@ class TrainConfig:
             data["hidden"] = tuple(data["hidden"])
         return cls(**data)
 
+    @classmethod
+    def from_saved(cls, data: dict) -> TrainConfig:
+        """A config a run saved (complete by construction): fields added since it was written
+        take the value that reproduces it (``angular`` off), not today's default."""
+        return cls.from_dict({"angular": False, **data})
+
 
 def load_config(path: str | Path) -> TrainConfig:
-    """Read a ``config.json`` (a run's, or any JSON object of config fields)."""
+    """Read a ``config.json``: a run's (its ``"config"`` entry, read with
+    :meth:`TrainConfig.from_saved`), or any JSON object of config fields (missing ones take
+    their defaults)."""
     path = Path(path)
     try:
         data = json.loads(path.read_text())
@@ -147,7 +158,7 @@ def load_config(path: str | Path) -> TrainConfig:
     except (OSError, json.JSONDecodeError) as exc:
         raise RunDirectoryError(f"config file {path} is not readable JSON ({exc})") from None
     if isinstance(data, dict) and "config" in data and isinstance(data["config"], dict):
-        data = data["config"]
+        return TrainConfig.from_saved(data["config"])
     if not isinstance(data, dict):
         raise InvalidInputError(f"config file {path}: expected a JSON object")
     return TrainConfig.from_dict(data)

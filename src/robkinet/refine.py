@@ -50,17 +50,18 @@ def residual_jacobian(chain, q: torch.Tensor, targets: torch.Tensor, rotation: b
     (``m`` = 6, or 3 without ``rotation``).
 
     From the chain's geometric Jacobian (:meth:`~robkinet.kinematics.Chain.jacobian`, in closed
-    form for the built-in and URDF chains): the position rows are its linear rows; the rotation
-    rows map its angular velocity ``ω`` into the error's rotation vector ``φ = log(R*ᵀ R)``,
-    ``∂φ = J_l⁻¹(φ) R*ᵀ ω`` (a world-frame turn ``ω`` left-multiplies ``R*ᵀ R`` by
-    ``exp([R*ᵀ ω]×)``).
+    form for the built-in and URDF chains; ``chain`` is a robkinet ``Chain``): the position rows
+    are its linear rows; the rotation rows map its angular velocity ``ω`` into the error's
+    rotation vector ``φ = log(R*ᵀ R)``, ``∂φ = J_l⁻¹(φ) R*ᵀ ω`` (a world-frame turn ``ω``
+    left-multiplies ``R*ᵀ R`` by ``exp([R*ᵀ ω]×)``). Both come back detached (no gradient).
     """
-    T, Jg = chain.jacobian(q)
-    r = pose_residual(T, targets, rotation)
-    if not rotation:
-        return r, Jg[:, :3]
-    Jw = targets[:, :3, :3].transpose(-1, -2) @ Jg[:, 3:]
-    return r, torch.cat([Jg[:, :3], left_jacobian_inv_so3(r[:, 3:]) @ Jw], dim=1)
+    with torch.no_grad():
+        T, Jg = chain._jacobian(q.detach())
+        r = pose_residual(T, targets, rotation)
+        if not rotation:
+            return r, Jg[:, :3]
+        Jw = targets[:, :3, :3].transpose(-1, -2) @ Jg[:, 3:]
+        return r, torch.cat([Jg[:, :3], left_jacobian_inv_so3(r[:, 3:]) @ Jw], dim=1)
 
 
 class _FullSpace:
@@ -79,6 +80,7 @@ class _FullSpace:
                                         "and it has no arm_configuration()")
         self.ws = scenario.ws if isinstance(scenario, AmmrScenario) else None
         self.rotation = scenario.rotation_tolerance is not None
+        self._turns: dict[torch.device, torch.Tensor] = {}
 
     def to_full(self, configs, targets):
         return configs if self.lift is None else self.lift(configs, targets)
@@ -86,15 +88,23 @@ class _FullSpace:
     def from_full(self, q):
         return q if self.lift is None else q[..., : self.scenario.out_dim]
 
+    def turns(self, q):
+        """``(dof,)`` bool: revolute joints whose range spans a full turn (wrapped, never
+        blocked), on ``q``'s device (made once per device)."""
+        if q.device not in self._turns:
+            lo, hi = self.chain.joint_limits
+            turn = torch.tensor(self.chain.revolute) & ((hi - lo) >= TWO_PI - 1e-9)
+            self._turns[q.device] = turn.to(q.device)
+        return self._turns[q.device]
+
     def blocked(self, q, step, eps: float = 1e-9):
         """``(n, dof)`` bool: bounded joints on a limit that ``step`` pushes beyond it."""
         lo, hi = self.chain.limits_like(q)
-        bounded = (hi - lo) < TWO_PI - 1e-9
-        return bounded & (((q <= lo + eps) & (step < 0)) | ((q >= hi - eps) & (step > 0)))
+        return ~self.turns(q) & (((q <= lo + eps) & (step < 0)) | ((q >= hi - eps) & (step > 0)))
 
     def project(self, q):
         lo, hi = self.chain.limits_like(q)
-        turn = (hi - lo) >= TWO_PI - 1e-9
+        turn = self.turns(q)
         wrapped = lo + torch.remainder(q - lo, TWO_PI)
         q = torch.where(turn & ((q < lo) | (q > hi)), wrapped, torch.minimum(torch.maximum(q, lo), hi))
         if self.ws is not None:

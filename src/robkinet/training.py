@@ -101,7 +101,7 @@ def _prepare_dir(out_dir: Path | None, config: TrainConfig, resume: bool, overwr
                                     f"(differs in: {_differs(saved, config)}); resume with its own "
                                     "config")
         try:
-            own = TrainConfig.from_dict(state["config"]) if state.get("format") == "robkinet-train" else None
+            own = TrainConfig.from_saved(state["config"]) if state.get("format") == "robkinet-train" else None
         except (KeyError, TypeError, InvalidInputError):
             own = None
         if own is None:
@@ -274,7 +274,7 @@ def load_run(run_dir: str | Path, device: str = "cpu"):
     path = run / MODEL if (run / MODEL).exists() else run / CHECKPOINT
     state = load_checkpoint(path)
     try:
-        config = TrainConfig.from_dict(state["config"]).replace(device=device)
+        config = TrainConfig.from_saved(state["config"]).replace(device=device)
         weights = state["model"] if "model" in state else state["sampler"]
     except (KeyError, TypeError) as exc:
         raise CheckpointError(f"{path} lacks the expected entries ({exc})") from None

@@ -13,7 +13,7 @@ import torch
 
 from ..errors import InvalidInputError
 from ..validation import check_trailing
-from .transforms import compose, make_transform, rot_z, translation
+from .transforms import compose, make_transform, rot_z, translation, vee_so3
 
 __all__ = ["Chain", "PlanarChain", "DHChain", "MobileBaseArm"]
 
@@ -79,15 +79,21 @@ class Chain:
     def _forward(self, q: torch.Tensor) -> torch.Tensor:  # pragma: no cover - abstract
         raise NotImplementedError
 
-    def jacobian(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``q (n, dof)`` → ``(T (n, 4, 4), J (n, 6, dof))``: the end-effector pose and its
-        geometric Jacobian in the base frame, rows = linear velocity of the end-effector origin,
-        then angular velocity (``ṗ = J[:, :3] q̇``, ``Ṙ Rᵀ = [J[:, 3:] q̇]×``).
+    def jacobian(self, q) -> tuple[torch.Tensor, torch.Tensor]:
+        """``q (..., dof)`` → ``(T_base_ee (..., 4, 4), J (..., 6, dof))``: the end-effector pose
+        and its geometric Jacobian in the base frame, rows = linear velocity of the end-effector
+        origin, then angular velocity (``ṗ = J[..., :3, :] q̇``, ``Ṙ Rᵀ = [J[..., 3:, :] q̇]×``).
 
-        This default differentiates :meth:`_forward` by reverse-mode autodiff (12 passes over
-        the batch: position and the rotation's entries); the built-in chains override it in
-        closed form. Inputs are not validated (callers pass checked tensors).
+        The built-in and URDF chains compute it in closed form (:meth:`_jacobian`); the default
+        differentiates :meth:`_forward` by reverse-mode autodiff (12 passes over the batch).
         """
+        q = check_trailing(q, "q", (self.dof,))
+        batch = q.shape[:-1]
+        T, J = self._jacobian(q.reshape(-1, self.dof))
+        return T.reshape(*batch, 4, 4), J.reshape(*batch, 6, self.dof)
+
+    def _jacobian(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`jacobian` on a validated ``q (n, dof)``."""
         with torch.enable_grad():
             qq = q.detach().requires_grad_(True)
             T = self._forward(qq)
@@ -97,9 +103,8 @@ class Chain:
         rows = torch.stack([torch.zeros_like(q) if g is None else g for g in rows], dim=1)
         T = T.detach()
         dR = rows[:, 3:].unflatten(1, (3, 3))  # (n, 3, 3, dof): ∂R/∂q_j
-        W = torch.einsum("nikj,nlk->nilj", dR, T[:, :3, :3])  # ∂R/∂q_j Rᵀ = [ω_j]×
-        omega = torch.stack([W[:, 2, 1], W[:, 0, 2], W[:, 1, 0]], dim=1)
-        return T, torch.cat([rows[:, :3], omega], dim=1)
+        W = torch.einsum("nikj,nlk->njil", dR, T[:, :3, :3])  # ∂R/∂q_j Rᵀ = [ω_j]×
+        return T, torch.cat([rows[:, :3], vee_so3(W).transpose(1, 2)], dim=1)
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(name={self.name!r}, dof={self.dof})"
@@ -135,7 +140,7 @@ class PlanarChain(Chain):
         p = torch.stack([x, y, torch.zeros_like(x)], dim=-1)
         return make_transform(rot_z(phi[..., -1]), p)
 
-    def jacobian(self, q):
+    def _jacobian(self, q):
         lengths = self._constants(q)["lengths"]
         phi = torch.cumsum(q, dim=-1)
         # joint j moves every link i >= j: ∂p/∂q_j = Σ_{i≥j} l_i (−sin φ_i, cos φ_i)
@@ -195,7 +200,7 @@ class DHChain(Chain):
             T = T @ A[..., i, :, :]
         return T
 
-    def jacobian(self, q):
+    def _jacobian(self, q):
         A = self.link_transforms(q)
         frames, T = [], None
         for i in range(self.dof):
@@ -252,9 +257,9 @@ class MobileBaseArm(Chain):
     def _forward(self, q):
         return compose(self.mount_pose(q[..., :3]), self.arm._forward(q[..., 3:]))
 
-    def jacobian(self, q):
+    def _jacobian(self, q):
         M = self.mount_pose(q[..., :3])
-        T_arm, J_arm = self.arm.jacobian(q[..., 3:])
+        T_arm, J_arm = self.arm._jacobian(q[..., 3:])
         T = compose(M, T_arm)
         R = M[..., :3, :3]
         n = q.shape[0]

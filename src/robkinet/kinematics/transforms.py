@@ -22,6 +22,9 @@ __all__ = [
     "pose_error",
     "exp_so3",
     "log_so3",
+    "hat_so3",
+    "vee_so3",
+    "left_jacobian_inv_so3",
 ]
 
 
@@ -102,11 +105,23 @@ def pose_error(T_a: torch.Tensor, T_b: torch.Tensor) -> tuple[torch.Tensor, torc
     return pos, rotation_angle(rel)
 
 
+def hat_so3(w: torch.Tensor) -> torch.Tensor:
+    """Vectors ``w (..., 3)`` → skew-symmetric ``[w]× (..., 3, 3)``, so that ``[w]× v = w × v``."""
+    z = torch.zeros_like(w[..., 0])
+    return torch.stack([torch.stack([z, -w[..., 2], w[..., 1]], -1),
+                        torch.stack([w[..., 2], z, -w[..., 0]], -1),
+                        torch.stack([-w[..., 1], w[..., 0], z], -1)], -2)
+
+
+def vee_so3(W: torch.Tensor) -> torch.Tensor:
+    """Skew-symmetric ``W (..., 3, 3)`` → ``w (..., 3)`` with ``W = [w]×`` (inverse of
+    :func:`hat_so3`; reads the lower triangle)."""
+    return torch.stack([W[..., 2, 1], W[..., 0, 2], W[..., 1, 0]], dim=-1)
+
+
 def exp_so3(w: torch.Tensor) -> torch.Tensor:
     """Rotation vectors ``w (..., 3)`` (axis · angle, radians) → rotations ``(..., 3, 3)``."""
-    K = torch.zeros(*w.shape[:-1], 3, 3, dtype=w.dtype, device=w.device)
-    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -w[..., 2], w[..., 1], -w[..., 0]
-    return torch.linalg.matrix_exp(K - K.transpose(-1, -2))
+    return torch.linalg.matrix_exp(hat_so3(w))
 
 
 def log_so3(R: torch.Tensor) -> torch.Tensor:
@@ -142,15 +157,13 @@ def left_jacobian_inv_so3(phi: torch.Tensor) -> torch.Tensor:
     ``log(exp([v]×) exp([φ]×)) ≈ φ + J_l⁻¹(φ) v`` for small ``v``.
 
     ``J_l⁻¹ = I − ½[φ]× + (1/θ² − (1 + cos θ)/(2θ sin θ)) [φ]×²``, with the series
-    ``1/12 + θ²/720`` near 0; it grows without bound towards θ = π, where the log jumps.
+    ``1/12 + θ²/720`` near 0; it stays bounded up to θ = π (where the log itself jumps).
     """
     theta = torch.linalg.vector_norm(phi, dim=-1)
     small = theta < 1e-4
     t = torch.where(small, torch.ones_like(theta), theta)
     coef = torch.where(small, 1 / 12 + theta * theta / 720,
                        1 / (t * t) - (1 + torch.cos(t)) / (2 * t * torch.sin(t)))
-    K = torch.zeros(*phi.shape[:-1], 3, 3, dtype=phi.dtype, device=phi.device)
-    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -phi[..., 2], phi[..., 1], -phi[..., 0]
-    K = K - K.transpose(-1, -2)
+    K = hat_so3(phi)
     eye = torch.eye(3, dtype=phi.dtype, device=phi.device)
     return eye - 0.5 * K + coef[..., None, None] * (K @ K)

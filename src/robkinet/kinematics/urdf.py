@@ -15,6 +15,7 @@ import torch
 
 from ..errors import InvalidInputError, RobkinetError, UnknownNameError
 from .chains import Chain, MobileBaseArm, mount_offset
+from .transforms import hat_so3
 
 __all__ = ["UrdfChain", "robot_from_urdf", "example_urdf", "resolve_urdf", "EXAMPLE_PREFIX"]
 
@@ -79,9 +80,7 @@ class UrdfChain(Chain):
 
     def _buffers(self):
         a = self._axes
-        K = torch.zeros(self.dof, 3, 3, dtype=torch.float64)
-        K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -a[:, 2], a[:, 1], -a[:, 0]
-        K = K - K.transpose(1, 2)
+        K = hat_so3(a)
         R = self._offsets[:, :3, :3]
         # Rodrigues pre-multiplied by each offset: R·exp(θK) = R + sin θ·RK + (1 − cos θ)·RK²
         return {**super()._buffers(), "offsets": self._offsets, "axes": a, "tail": self._tail,
@@ -108,7 +107,7 @@ class UrdfChain(Chain):
             T = T @ L[:, i]
         return (T @ self._constants(q)["tail"]).reshape(*batch, 4, 4)
 
-    def jacobian(self, q):
+    def _jacobian(self, q):
         c = self._constants(q)
         L = self._local(q)
         frames = [L[:, 0]]

@@ -123,7 +123,11 @@ class Sampler:
         res = self.scenario.check(flat_c, flat_t)
         ok = res.ok.view(n, k)
         with torch.no_grad():  # the loss from the check's errors: no second pass of kinematics
-            loss = self.scenario._loss_from_errors(flat_c, res.position_error, res.rotation_error)
+            try:
+                loss = self.scenario._loss_from_errors(flat_c, res.position_error,
+                                                       res.rotation_error)
+            except NotImplementedError:  # a scenario that defines only _loss
+                loss = self.scenario.loss(flat_c, flat_t)
         score = torch.nan_to_num(loss.view(n, k).double(), nan=float("inf"))
         order = torch.where(ok, score, score + 1e6).argsort(dim=1, stable=True)
         return order, ok.gather(1, order)

@@ -26,7 +26,8 @@ class NetworkSampler(Sampler):
         self.net = ConfigNet(scn.feature_dim, scn.lower, scn.upper, scn.periodic, cfg.hidden,
                              cfg.activation, cfg.bound,
                              home=scn.homes(cfg.heads) if cfg.start_at_home else None,
-                             heads=cfg.heads, angular=scn.angular).to(self.device)
+                             heads=cfg.heads,
+                             angular=scn.angular if cfg.angular else None).to(self.device)
         self.optimizer = torch.optim.AdamW(self.net.parameters(), lr=cfg.lr,
                                            weight_decay=cfg.weight_decay)
         steps_per_epoch = math.ceil(cfg.n_train / cfg.batch_size)

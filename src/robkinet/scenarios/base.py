@@ -84,16 +84,17 @@ class Scenario:
         self.lower = torch.as_tensor(lower, dtype=torch.float64)
         self.upper = torch.as_tensor(upper, dtype=torch.float64)
         self.periodic = tuple(bool(p) for p in periodic)
+        angular = self.periodic if angular is None else tuple(angular)
+        if len(angular) != len(self.periodic):
+            raise InvalidInputError(f"angular flags: expected {len(self.periodic)}, got {len(angular)}")
         #: outputs a network answers as an angle (cos, sin) — the periodic ones and those a
         #: scenario marks (revolute joints with most of a turn; see :class:`~robkinet.nn.BoundedHead`)
-        self.angular = tuple(bool(a) or p for a, p in
-                             zip(angular if angular is not None else self.periodic, self.periodic,
-                                 strict=False))  # lengths checked below
+        self.angular = tuple(bool(a) or p for a, p in zip(angular, self.periodic, strict=True))
         #: a generic (non-singular) configuration where learned samplers start, ``(out_dim,)``
         self.home = (torch.as_tensor(home, dtype=torch.float64) if home is not None
                      else (self.lower + self.upper) / 2)
         if not (len(self.output_names) == self.lower.numel() == self.upper.numel()
-                == len(self.periodic) == len(self.angular)):
+                == len(self.periodic)):
             raise InvalidInputError("output names, limits and periodic flags must match in length")
 
     # -- sizes -----------------------------------------------------------------
@@ -215,7 +216,9 @@ class Scenario:
                           rotation_error: torch.Tensor) -> torch.Tensor:
         """The per-pair loss ``(n,)`` from the task errors of ``configs`` (the ones
         :meth:`_task_error` and the check give) plus the scenario's penalties on ``configs``;
-        ranking answers reuses the check's errors through it instead of redoing kinematics."""
+        ranking answers reuses the check's errors through it instead of redoing kinematics, so
+        :meth:`_check` must report the errors :meth:`_task_error` gives. A scenario that defines
+        :meth:`_loss` instead leaves this unimplemented (ranking then calls :meth:`loss`)."""
         raise NotImplementedError
 
     def _sample_labelled(self, n: int, generator: torch.Generator

@@ -66,7 +66,10 @@ class ReachScenario(Scenario):
         """Head 0 starts at mid-range (:attr:`home`); the others at configurations spread over
         the inner 60 % of every joint's range (the full turn for periodic joints) by
         farthest-point sampling in range-normalised coordinates from a fixed-seed draw, so that
-        heads descend into different solution branches."""
+        heads descend into different solution branches. The network pins only its bounded
+        outputs to a home (:meth:`~robkinet.nn.ConfigNet.start_at`); angular ones start from
+        the random initialisation, so on the Panda the homes differ at the start only in its
+        three bounded joints (spread over all seven as here: what the shipped-style runs used)."""
         k = int(k)
         span = self.upper - self.lower
         g = torch.Generator().manual_seed(0)
