@@ -13,7 +13,7 @@ and ``--pk-iterations``; its own defaults otherwise (lr 1, LM damping 0.1, joint
 enforced). A target counts as solved by it when one of its converged retries passes the check.
 
 Usage: OMP_NUM_THREADS=2 python benchmarks/ik_throughput.py [--targets 10000] [--threads 2]
-       [--panda-run runs/urdf/panda-100]
+       [--panda-run runs/urdf/panda-h8 runs/urdf/panda-h1]
 """
 
 from __future__ import annotations
@@ -89,8 +89,10 @@ def block(name, scn, sampler, pk_chain, T, args, position_only):
     t, _ = timed(lambda: scn.robot._forward(q_rand), args.repeats)
     add("bare batched FK (floor, no answer)", t, None)
     t_fk = t
-    t, _ = timed(lambda: sampler.propose(T), args.repeats)
-    add("RobKiNet network only (no check)", t, sampler.propose(T))
+    t, every = timed(lambda: sampler.propose_many(T, 1), args.repeats)  # every head, unchecked
+    add("RobKiNet network only (no check" + (", head 0's success)" if every.shape[1] > 1 else ")"),
+        t, every[:, 0])
+    t_net = t
     t, (q, _) = timed(lambda: sampler.sample(T), args.repeats)
     add("RobKiNet sample() (answer + exact check)", t, q)
     t_rk = t
@@ -103,8 +105,9 @@ def block(name, scn, sampler, pk_chain, T, args, position_only):
         t, q)
     t_pk, acc_pk = t, rows[-1][2]
     print(f"  ratios: RobKiNet + refine / PseudoInverseIK throughput {t_pk / t_ref:.1f}x "
-          f"(success {100 * acc_ref:.2f} % vs {100 * acc_pk:.2f} %); RobKiNet sample() time / bare FK "
-          f"{t_rk / t_fk:.2f}x; RobKiNet + refine / bare FK {t_ref / t_fk:.2f}x")
+          f"(success {100 * acc_ref:.2f} % vs {100 * acc_pk:.2f} %); RobKiNet network time / bare FK "
+          f"{t_net / t_fk:.2f}x; sample() time / bare FK {t_rk / t_fk:.2f}x; RobKiNet + refine / "
+          f"bare FK {t_ref / t_fk:.2f}x")
 
 
 def main() -> None:
@@ -114,7 +117,8 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3, help="timed calls per method (best is kept)")
     ap.add_argument("--pk-retries", type=int, default=10)
     ap.add_argument("--pk-iterations", type=int, default=50)
-    ap.add_argument("--panda-run", default=None, help="a RobKiNet run on the Panda URDF")
+    ap.add_argument("--panda-run", nargs="*", default=[],
+                    help="RobKiNet runs on the Panda URDF (one block each)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     import pytorch_kinematics as pk
@@ -134,15 +138,16 @@ def main() -> None:
     T = scn.sample_targets(args.targets, seed=HELD_OUT_SEED)
     block("planar2", scn, sampler, chain32, T, args, position_only=True)
 
-    if args.panda_run:
-        from robkinet.training import load_run
+    from robkinet.training import load_run
 
-        sampler = load_run(args.panda_run)
+    for run in args.panda_run:
+        sampler = load_run(run)
         scn = sampler.scenario
         path = example_urdf("panda_description/urdf/panda.urdf")
         chain32 = pk.build_serial_chain_from_urdf(path.read_bytes(), "panda_hand")
         T = scn.sample_targets(args.targets, seed=HELD_OUT_SEED)
-        block(f"Panda ({args.panda_run})", scn, sampler, chain32, T, args, position_only=False)
+        block(f"Panda ({run}, {sampler.heads} head(s))", scn, sampler, chain32, T, args,
+              position_only=False)
 
 
 if __name__ == "__main__":

@@ -19,7 +19,10 @@ def test_planar2_shipped_sampler_is_accurate():
 def test_shipped_runs_record_how_they_were_made(name):
     info = json.loads((pretrained_dir(name) / "config.json").read_text())
     assert info["command"].startswith("robkinet train") and f"--seed {info['seed']}" in info["command"]
-    assert info["config"]["scenario"] == name and len(info["git_commit"]) >= 40
+    # named after its scenario; a URDF robot's after its file (portable: example-robot-data)
+    scenario = info["config"]["scenario"]
+    assert scenario == name or scenario.startswith(f"urdf:example-robot-data:{name}_description/")
+    assert len(info["git_commit"]) >= 40
 
 
 def test_ammr_dc_shipped_sampler_answers_bases():

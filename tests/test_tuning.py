@@ -144,7 +144,7 @@ def test_interrupted_search_resumes_from_out(ray_session, tmp_path):
     proc = subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 90
+        deadline = time.monotonic() + 300  # Ray starts slowly on a loaded machine
         while not list(out.glob("runs/*/checkpoint.ckpt")):  # the first trial trains
             assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read()[-2000:]
             time.sleep(0.05)
