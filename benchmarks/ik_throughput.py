@@ -19,6 +19,7 @@ Usage: OMP_NUM_THREADS=2 python benchmarks/ik_throughput.py [--targets 10000] [-
 from __future__ import annotations
 
 import argparse
+import copy
 import math
 import time
 from pathlib import Path
@@ -89,7 +90,11 @@ def block(name, scn, sampler, pk_chain, T, args, position_only):
     t, _ = timed(lambda: scn.robot._forward(q_rand), args.repeats)
     add("bare batched FK (floor, no answer)", t, None)
     t_fk = t
-    t, every = timed(lambda: sampler.propose_many(T, 1), args.repeats)  # every head, unchecked
+    def network():  # every head, unchecked, without autograd (as sample() runs it)
+        with torch.no_grad():
+            return sampler.propose_many(T, 1)
+
+    t, every = timed(network, args.repeats)
     add("RobKiNet network only (no check" + (", head 0's success)" if every.shape[1] > 1 else ")"),
         t, every[:, 0])
     t_net = t
@@ -123,7 +128,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     import pytorch_kinematics as pk
 
-    from robkinet.kinematics.urdf import UrdfChain, example_urdf
+    from robkinet.kinematics.urdf import UrdfChain
 
     sampler = rk.pretrained("planar2")
     scn = sampler.scenario
@@ -143,8 +148,8 @@ def main() -> None:
     for run in args.panda_run:
         sampler = load_run(run)
         scn = sampler.scenario
-        path = example_urdf("panda_description/urdf/panda.urdf")
-        chain32 = pk.build_serial_chain_from_urdf(path.read_bytes(), "panda_hand")
+        # pytorch-kinematics' own chain of the same file (as parsed for robkinet), in float32
+        chain32 = copy.deepcopy(scn.robot._pk_chain).to(dtype=torch.float32)
         T = scn.sample_targets(args.targets, seed=HELD_OUT_SEED)
         block(f"Panda ({run}, {sampler.heads} head(s))", scn, sampler, chain32, T, args,
               position_only=False)

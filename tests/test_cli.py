@@ -41,6 +41,14 @@ def test_sample_pretrained(capsys):
     assert "check: ok" in out
 
 
+def test_sample_refine_makes_the_answer_exact(capsys):
+    assert main(["sample", "--pretrained", "planar2", "--target", "0.3", "0.2"]) == 0
+    raw = float(capsys.readouterr().out.split("position error ")[1].split(" mm")[0])
+    assert main(["sample", "--pretrained", "planar2", "--target", "0.3", "0.2", "--refine"]) == 0
+    refined = float(capsys.readouterr().out.split("position error ")[1].split(" mm")[0])
+    assert refined <= 1e-4 < raw  # printed to 0.0001 mm: the refined answer is exact
+
+
 def test_unreachable_target_exits_1_with_reason(capsys):
     assert main(["sample", "--pretrained", "planar2", "--target", "2.0", "0.0"]) == 1
     assert "FAILED" in capsys.readouterr().out

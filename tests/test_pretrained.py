@@ -50,3 +50,22 @@ def test_ammr_wbc_shipped_sampler_answers_whole_body_configurations():
     res = s.scenario.check(configs, T)
     assert bool((res.position_error[ok] <= 1e-3).all())
     assert bool(s.scenario.ws.base_ok(configs[ok, 1:3]).all())
+
+
+def test_panda_shipped_sampler_is_exact_after_refinement():
+    from importlib import metadata
+
+    pytest.importorskip("pytorch_kinematics")
+    try:
+        metadata.distribution("example-robot-data")
+    except metadata.PackageNotFoundError:
+        pytest.skip("needs the urdf extra (example-robot-data)")
+    s = rk.pretrained("panda")
+    assert s.heads == 8 and s.scenario.robot.dof == 7
+    T = s.scenario.sample_targets(300, seed=HELD_OUT_SEED)
+    raw, ok_raw = s.sample(T)
+    err = s.scenario.check(raw, T)
+    assert raw.shape == (300, 7) and float(err.position_error.median()) < 5e-3  # mm-level raw
+    configs, ok = s.sample(T, refine=True)
+    assert float(ok.float().mean()) >= 0.98 and bool((ok | ~ok_raw).all())
+    assert torch.equal(s.scenario.check(configs, T).ok, ok)

@@ -106,7 +106,7 @@ def cmd_sample(args) -> int:
     sampler = _load(args)
     scn = sampler.scenario
     target = scn.target_from_values(args.target)
-    configs, ok = sampler.sample(target)
+    configs, ok = sampler.sample(target, refine=args.refine)
     res = scn.check(configs, target.to(configs))
     q = configs[0].tolist()
     print("configuration: " + ", ".join(
@@ -229,11 +229,15 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Answer one target and print the exact check. Exit 1 when "
                        "the answer fails the check (e.g. an unreachable target).")
     src = s.add_mutually_exclusive_group(required=True)
-    src.add_argument("--pretrained", metavar="SCENARIO", help="a shipped sampler, e.g. planar2")
+    src.add_argument("--pretrained", metavar="NAME", help="a shipped sampler: planar2, ammr-dc, "
+                     "ammr-wbc, or panda (the Panda URDF, needs the urdf extra)")
     src.add_argument("--run", metavar="DIR", help="a run directory")
     s.add_argument("--target", type=float, nargs="+", required=True, metavar="V",
                    help="target values, metres/radians; planar2: X Y [YAW]; ammr-dc, ammr-wbc: "
-                   "X Y Z [YAW] of a bolt in the world frame (tool pointing down)")
+                   "X Y Z [YAW] of a bolt in the world frame (tool pointing down); a URDF robot "
+                   "(panda): X Y Z [RX RY RZ] (rotation vector)")
+    s.add_argument("--refine", action="store_true", help="polish the answer by Levenberg–Marquardt "
+                   "steps (a multi-head network tries its other heads if needed)")
     s.add_argument("--device", default="cpu", help="torch device [cpu]")
     s.set_defaults(fn=cmd_sample)
 
