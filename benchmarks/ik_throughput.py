@@ -13,7 +13,8 @@ and ``--pk-iterations``; its own defaults otherwise (lr 1, LM damping 0.1, joint
 enforced). A target counts as solved by it when one of its converged retries passes the check.
 
 Usage: OMP_NUM_THREADS=2 python benchmarks/ik_throughput.py [--targets 10000] [--threads 2]
-       [--panda-run runs/urdf/panda-h8 runs/urdf/panda-h1]
+       [--panda-run src/robkinet/pretrained/panda runs/urdf/panda-h1]
+       [--planar2-run runs/planar2-32x2]
 """
 
 from __future__ import annotations
@@ -122,6 +123,8 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3, help="timed calls per method (best is kept)")
     ap.add_argument("--pk-retries", type=int, default=10)
     ap.add_argument("--pk-iterations", type=int, default=50)
+    ap.add_argument("--planar2-run", nargs="*", default=[],
+                    help="more planar2 runs, e.g. a smaller network (one block each)")
     ap.add_argument("--panda-run", nargs="*", default=[],
                     help="RobKiNet runs on the Panda URDF (one block each)")
     args = ap.parse_args()
@@ -141,9 +144,12 @@ def main() -> None:
     assert float((same.forward(q) - scn.robot.forward(q)).abs().max()) < 1e-12, "planar2 URDF differs"
     chain32 = pk.build_serial_chain_from_urdf(urdf.read_text(), "tip")  # float32, like the sampler
     T = scn.sample_targets(args.targets, seed=HELD_OUT_SEED)
-    block("planar2", scn, sampler, chain32, T, args, position_only=True)
+    block("planar2 (shipped)", scn, sampler, chain32, T, args, position_only=True)
 
     from robkinet.training import load_run
+
+    for run in args.planar2_run:  # e.g. a smaller network: speed against accuracy
+        block(f"planar2 ({run})", scn, load_run(run), chain32, T, args, position_only=True)
 
     for run in args.panda_run:
         sampler = load_run(run)

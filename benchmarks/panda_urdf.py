@@ -10,7 +10,8 @@ The runs behind the README's figures (1 torch thread each):
     (one head: --heads 1 --batch-size 64 --out runs/urdf/panda-h1)
 
 (or pass ``--train-epochs N`` here for a run with the default settings). Usage:
-OMP_NUM_THREADS=1 python benchmarks/panda_urdf.py [--run runs/urdf/panda-h8] [--targets 2000]
+OMP_NUM_THREADS=1 python benchmarks/panda_urdf.py [--run RUN_DIR] [--targets 2000]
+(default: the shipped sampler, ``src/robkinet/pretrained/panda``, a copy of runs/urdf/panda-h8)
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import torch
 
 import robkinet as rk
 from robkinet.cli import HELD_OUT_SEED
+from robkinet.pretrained import pretrained_dir
 from robkinet.refine import refine
 from robkinet.scenarios import urdf_spec
 from robkinet.training import load_run
@@ -45,14 +47,14 @@ def describe(label, scn, configs, T, seconds):
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--run", default="runs/urdf/panda-h8")
+    ap.add_argument("--run", default=None, help="a run directory [the shipped panda sampler]")
     ap.add_argument("--targets", type=int, default=2000)
     ap.add_argument("--iterations", type=int, nargs="+", default=[3, 10])
     ap.add_argument("--train-epochs", type=int, default=0, help="train the run first if missing")
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    run = Path(args.run)
+    run = Path(args.run) if args.run else pretrained_dir("panda")
     if not ((run / "model.ckpt").exists() or (run / "checkpoint.ckpt").exists()):
         if not args.train_epochs:
             raise SystemExit(f"no run in {run}: train one (see this script's docstring) or pass "
