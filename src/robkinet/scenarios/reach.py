@@ -3,7 +3,8 @@
 The network outputs every joint of the chain; targets are FK of configurations drawn uniformly
 within the joint limits (so every target is reachable); success is position within 1 mm,
 orientation within 1° and joints within limits. A joint whose limits span [−π, π] is answered
-as an angle (periodic, no seam).
+as an angle (periodic, no seam); so is a revolute joint with at least :data:`ANGULAR_SPAN` of
+range, about its mid-range and clamped into its limits (``TrainConfig.angular``).
 
 URDF scenarios are named by a spec string that :func:`robkinet.scenarios.scenario` (and so
 ``load_run``, ``robkinet evaluate`` and ``robkinet sample``) rebuilds them from:
