@@ -71,12 +71,13 @@ class UrdfChain(Chain):
         super().__init__(lo, hi, serial.get_joint_parameter_names())
         self._pk_chain = serial
         self._offsets, self._axes, self._tail = _product_form(serial)
+        self._revolute = tuple(j.joint_type == "revolute" for j in serial.get_joints())
         self.path, self.end_link, self.base_link = str(path), end_link, base_link
         self.name = f"{path.stem}:{end_link}"
 
     @property
     def revolute(self):
-        return tuple(j.joint_type == "revolute" for j in self._pk_chain.get_joints())
+        return self._revolute
 
     def _buffers(self):
         a = self._axes
@@ -99,20 +100,23 @@ class UrdfChain(Chain):
         L[..., :3, 3] = c["offsets"][:, :3, 3] + (q * (1 - rev))[..., None] * c["Ra"]
         return L
 
-    def _forward(self, q):
-        batch = q.shape[:-1]
-        L = self._local(q.reshape(-1, self.dof))
-        T = L[:, 0]
-        for i in range(1, self.dof):
-            T = T @ L[:, i]
-        return (T @ self._constants(q)["tail"]).reshape(*batch, 4, 4)
-
-    def _jacobian(self, q):
-        c = self._constants(q)
+    def _frames(self, q):
+        """``q (n, dof)`` → the frame after each movable joint in the base frame, a list of
+        ``dof`` tensors ``(n, 4, 4)``."""
         L = self._local(q)
         frames = [L[:, 0]]
         for i in range(1, self.dof):
             frames.append(frames[-1] @ L[:, i])
+        return frames
+
+    def _forward(self, q):
+        batch = q.shape[:-1]
+        T = self._frames(q.reshape(-1, self.dof))[-1] @ self._constants(q)["tail"]
+        return T.reshape(*batch, 4, 4)
+
+    def _jacobian(self, q):
+        c = self._constants(q)
+        frames = self._frames(q)
         F = torch.stack(frames, dim=1)  # (n, dof, 4, 4): the frame after each joint
         T = frames[-1] @ c["tail"]
         # the joint's motion leaves its axis fixed, so the axis in the base frame is R_i a_i,
