@@ -1,0 +1,59 @@
+"""Behaviour preserved: every shipped sampler gives bit-identical answers on fixed targets.
+
+The digests in ``data/answer_digests.json`` were written from the code before the contracts
+refactor (``python tests/test_digests.py --write``); a change that alters any answer of a shipped
+sampler by one bit — in ``sample(T)``, ``sample(T, refine=True)`` or the best-first
+alternatives — fails here and must be justified and the file rewritten in the same commit.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+import robkinet as rk
+from robkinet.pretrained import PRETRAINED_NAMES
+
+DIGESTS = Path(__file__).parent / "data" / "answer_digests.json"
+N_TARGETS = 48
+TARGET_SEED = 4242
+
+
+def _digest(*tensors: torch.Tensor) -> str:
+    h = hashlib.sha256()
+    for t in tensors:
+        h.update(str(t.dtype).encode())
+        h.update(t.detach().contiguous().cpu().numpy().tobytes())
+    return h.hexdigest()
+
+
+def answers(name: str) -> dict[str, str]:
+    """Digests of the shipped sampler ``name``'s answers (float32 targets, 1 thread)."""
+    torch.set_num_threads(1)
+    s = rk.pretrained(name)
+    T = s.scenario.sample_targets(N_TARGETS, seed=TARGET_SEED, dtype=torch.float32)
+    out = {"sample": _digest(*s.sample(T)), "refine": _digest(*s.sample(T, refine=True))}
+    if s.heads > 1:
+        out["alternatives"] = _digest(*s.sample(T, n=s.heads))
+    return out
+
+
+@pytest.mark.parametrize("name", PRETRAINED_NAMES)
+def test_shipped_answers_are_bit_identical(name):
+    stored = json.loads(DIGESTS.read_text())
+    assert name in stored, f"no stored digests for {name}: run python {__file__} --write"
+    threads = torch.get_num_threads()
+    try:
+        assert answers(name) == stored[name]
+    finally:
+        torch.set_num_threads(threads)
+
+
+if __name__ == "__main__" and "--write" in sys.argv:
+    DIGESTS.write_text(json.dumps({n: answers(n) for n in PRETRAINED_NAMES}, indent=1) + "\n")
+    print(DIGESTS.read_text())
