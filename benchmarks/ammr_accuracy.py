@@ -12,9 +12,9 @@ import time
 from collections import Counter
 
 import robkinet as rk
-from robkinet.cli import HELD_OUT_SEED
 from robkinet.metrics import error_percentiles
 from robkinet.pretrained import PRETRAINED_NAMES
+from robkinet.scenarios import HELD_OUT_SEED
 
 PAPER = {"ammr-dc": 96.67, "ammr-wbc": 98.40}
 

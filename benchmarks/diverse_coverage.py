@@ -20,7 +20,7 @@ import time
 import torch
 
 import robkinet as rk
-from robkinet.cli import HELD_OUT_SEED
+from robkinet.scenarios import HELD_OUT_SEED
 
 
 def planar2_coverage(sampler, targets) -> dict:
@@ -30,7 +30,7 @@ def planar2_coverage(sampler, targets) -> dict:
     feasible = torch.stack([scn.check(sols[:, b].float(), targets).ok for b in (0, 1)], 1)
     # at θ2 = 0 (stretched arm) the two elbows coincide: one branch, not two
     feasible[:, 1] &= sols[:, 0, 1].abs() > 1e-3
-    configs, ok = sampler.sample(targets, n=k)                   # (n, k, 2), (n, k)
+    configs, ok = sampler.sample_many(targets, k)                   # (n, k, 2), (n, k)
     sign = torch.sign(configs[..., 1])
     covered = torch.stack([(ok & (sign > 0)).any(1), (ok & (sign < 0)).any(1)], 1)
     all_covered = ((~feasible) | covered).all(1)
@@ -72,7 +72,7 @@ def main() -> None:
         print("ammr-dc: the shipped sampler has one head")
         return
     T = dc.scenario.sample_targets(2000, seed=HELD_OUT_SEED)
-    configs, ok = dc.sample(T, n=heads)
+    configs, ok = dc.sample_many(T, heads)
     two = ok[:, :2].all(1)
     apart = two & ((configs[:, 0, 1:3] - configs[:, 1, 1:3]).norm(dim=-1) >= 0.5)
     print(f"ammr-dc (shipped, {heads} heads): two passing bases for "

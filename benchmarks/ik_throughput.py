@@ -28,7 +28,7 @@ from pathlib import Path
 import torch
 
 import robkinet as rk
-from robkinet.cli import HELD_OUT_SEED
+from robkinet.scenarios import HELD_OUT_SEED
 
 PLANAR2_URDF = """<robot name="planar2">
   <link name="base"/><link name="link1"/><link name="link2"/><link name="tip"/>
@@ -88,7 +88,7 @@ def block(name, scn, sampler, pk_chain, T, args, position_only):
     lo, hi = scn.lower, scn.upper
     q_rand = (lo + (hi - lo) * torch.rand(n, scn.out_dim, generator=torch.Generator().manual_seed(1),
                                             dtype=torch.float64)).to(T)
-    t, _ = timed(lambda: scn.robot._forward(q_rand), args.repeats)
+    t, _ = timed(lambda: scn.robot.forward_unchecked(q_rand), args.repeats)
     add("bare batched FK (floor, no answer)", t, None)
     t_fk = t
     def network():  # every head, unchecked, without autograd (as sample() runs it)

@@ -24,10 +24,9 @@ from pathlib import Path
 import torch
 
 import robkinet as rk
-from robkinet.cli import HELD_OUT_SEED
 from robkinet.pretrained import pretrained_dir
 from robkinet.refine import refine
-from robkinet.scenarios import urdf_spec
+from robkinet.scenarios import HELD_OUT_SEED, urdf_spec
 from robkinet.training import load_run
 
 #: IKFlow's published Panda figures (as quoted in issue 7): position mm / rotation deg, raw and refined

@@ -13,8 +13,7 @@ import argparse
 import time
 
 import robkinet as rk
-from robkinet.cli import HELD_OUT_SEED
-from robkinet.scenarios import Planar2
+from robkinet.scenarios import HELD_OUT_SEED, Planar2
 
 ROWS = [
     ("xy input, sin head, distance loss, random start", "xy",

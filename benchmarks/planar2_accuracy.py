@@ -19,9 +19,9 @@ import time
 import torch
 
 import robkinet as rk
-from robkinet.cli import HELD_OUT_SEED
 from robkinet.config import load_config
 from robkinet.pretrained import pretrained_dir
+from robkinet.scenarios import HELD_OUT_SEED
 from robkinet.training import summarize
 
 PAPER_ACCURACY, PAPER_EPOCHS = 0.9925, 4.33

@@ -20,8 +20,8 @@ import torch
 
 import robkinet as rk
 from robkinet.checkpoint import load_checkpoint
-from robkinet.cli import HELD_OUT_SEED
 from robkinet.refine import refine
+from robkinet.scenarios import HELD_OUT_SEED
 from robkinet.training import load_run
 
 POS_TIGHT, ROT_TIGHT = 1e-5, math.radians(0.01)

@@ -22,12 +22,12 @@ def random_q(robot, shape, dtype=torch.float64, seed=0):
 
 
 def fd_geometric_jacobian(chain, q, h=1e-6):
-    """Central finite differences of ``chain._forward`` in float64 → ``(n, 6, dof)``, rows
+    """Central finite differences of ``chain.forward_unchecked`` in float64 → ``(n, 6, dof)``, rows
     linear velocity then angular velocity (from ``dR Rᵀ``): the reference for ``jacobian``."""
-    R = chain._forward(q)[:, :3, :3]
+    R = chain.forward_unchecked(q)[:, :3, :3]
     cols = []
     for e in torch.eye(chain.dof, dtype=torch.float64):
-        Tp, Tm = chain._forward(q + h * e), chain._forward(q - h * e)
+        Tp, Tm = chain.forward_unchecked(q + h * e), chain.forward_unchecked(q - h * e)
         dp = (Tp[:, :3, 3] - Tm[:, :3, 3]) / (2 * h)
         W = (Tp[:, :3, :3] - Tm[:, :3, :3]) / (2 * h) @ R.transpose(1, 2)
         cols.append(torch.cat([dp, vee_so3(W)], 1))

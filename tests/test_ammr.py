@@ -45,7 +45,7 @@ def test_labels_pass_the_exact_check(name, dim):
 def test_dc_base_in_keep_out_fails_and_wbc_agrees_with_dc():
     dc, wbc = rk.scenario("ammr-dc"), rk.scenario("ammr-wbc")
     T, base = dc.sample_labelled(50, seed=2, dtype=torch.float64)
-    full = dc.arm_configuration(base, T)
+    full = dc.full_configuration(base, T)
     assert wbc.check(full, T).ok.all()
     bad = base.clone()
     bad[:, 1:] = 0.0  # the pack's centre

@@ -258,14 +258,17 @@ class _FakeSampler:
 
     def __init__(self, dc, kind):
         self.dc, self.kind = dc, kind
-        self.config = TaskConfig() if kind == "wbc" else type("C", (), {"heads": 2})()
+        self.heads = 1 if kind == "wbc" else 2
 
-    def sample(self, targets, n=None):
+    def sample(self, targets):
         base, ok = self.dc.sample(targets)
-        if self.kind == "wbc":
-            q, _, _, _ = self.dc.scenario.best_branch(base.double(), targets.double())
-            return torch.cat([base.double(), q], -1), ok
-        assert n == 2
+        assert self.kind == "wbc"
+        q, _, _, _ = self.dc.scenario.best_branch(base.double(), targets.double())
+        return torch.cat([base.double(), q], -1), ok
+
+    def sample_many(self, targets, k):
+        assert k == 2
+        base, ok = self.dc.sample(targets)
         bad = torch.zeros_like(base)
         return torch.stack([bad, base], 1), torch.stack([torch.zeros_like(ok), ok], 1)
 

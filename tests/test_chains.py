@@ -90,7 +90,7 @@ def test_closed_form_jacobians_match_finite_differences(name):
                         upper=UR10E_DH["upper"], modified=True)
     q = random_q(chain, (12,), seed=5)
     T, J = chain.jacobian(q)
-    assert J.shape == (12, 6, chain.dof) and torch.equal(T, chain._forward(q))
+    assert J.shape == (12, 6, chain.dof) and torch.equal(T, chain.forward_unchecked(q))
     assert float((J - fd_geometric_jacobian(chain, q)).abs().max()) < 1e-7
     # the generic autodiff fallback (for user chains) agrees with the closed forms
     assert torch.allclose(rk.kinematics.Chain.jacobian(chain, q)[1], J, atol=1e-12)

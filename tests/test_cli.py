@@ -95,5 +95,5 @@ def test_cuda_without_gpu_is_a_clear_error(capsys):
 def test_sample_pretrained_ammr_dc_prints_the_arm(capsys):
     code = main(["sample", "--pretrained", "ammr-dc", "--target", "0.2", "0.1", "0.8", "0.3"])
     out = capsys.readouterr().out
-    assert code == 0 and "configuration: psi" in out and "arm (best IK branch): q1" in out
+    assert code == 0 and "configuration: psi" in out and "rest of the configuration: q1" in out
     assert "rotation error" in out

@@ -39,7 +39,7 @@ def answers(name: str) -> dict[str, str]:
     T = s.scenario.sample_targets(N_TARGETS, seed=TARGET_SEED, dtype=torch.float32)
     out = {"sample": _digest(*s.sample(T)), "refine": _digest(*s.sample(T, refine=True))}
     if s.heads > 1:
-        out["alternatives"] = _digest(*s.sample(T, n=s.heads))
+        out["alternatives"] = _digest(*s.sample_many(T, s.heads))
     return out
 
 

@@ -4,9 +4,10 @@ import pytest
 import torch
 
 import robkinet as rk
-from robkinet.cli import HELD_OUT_SEED, main
+from robkinet.cli import main
 from robkinet.export import export_sampler
 from robkinet.pretrained import pretrained_dir
+from robkinet.scenarios import HELD_OUT_SEED
 
 ort = pytest.importorskip("onnxruntime")
 # torch marks tracing, torch.jit.load and the TorchScript-based ONNX exporter as deprecated

@@ -43,7 +43,7 @@ def test_ann_loss_falls_and_labels_are_the_generating_configs():
     data = ann.training_data(seed=3)
     assert torch.allclose(scn.robot.forward(data["configs"].double()),
                           data["targets"].double(), atol=1e-6)
-    h = rk.make_sampler("ann").fit(scn, TINY, progress=False)
+    h = rk.fit(rk.make_sampler("ann"), scn, TINY, progress=False)
     assert h[-1]["loss"] < 0.7 * h[1]["loss"] and h[-1]["drp"] > 0.3
 
 
@@ -71,7 +71,7 @@ def test_ddpg_learns_on_a_tiny_budget_and_counts_its_work():
     scn = rk.scenario("planar2")
     cfg = TINY.replace(method="ddpg", epochs=4, hidden=(64, 64))
     s = rk.make_sampler("ddpg")
-    h = s.fit(scn, cfg, progress=False)
+    h = rk.fit(s, scn, cfg, progress=False)
     assert h[-1]["drp"] > 0.2 and h[-1]["loss"] < h[1]["loss"]  # critic loss falls too
     assert s.model.replay_buffer.size() == 20_000 + 4 * 512
     assert h[-1]["steps"] == 4 * 16 and h[-1]["transitions"] == 4 * 512
@@ -105,10 +105,10 @@ def test_two_heads_learn_both_elbows_and_sample_returns_them_best_first():
     scn = rk.scenario("planar2")
     cfg = TINY.replace(heads=2, epochs=4)
     s = rk.make_sampler("robkinet")
-    h = s.fit(scn, cfg, progress=False)
+    h = rk.fit(s, scn, cfg, progress=False)
     assert h[-1]["loss"] < 0.5 * h[1]["loss"]
     T = scn.sample_targets(400, seed=5)
-    both, ok = s.sample(T, n=2)
+    both, ok = s.sample_many(T, 2)
     assert both.shape == (400, 2, 2) and ok.shape == (400, 2)
     # best first: a passing answer never follows a failing one, and n=1's answer is the first
     assert not (ok[:, 1] & ~ok[:, 0]).any()
@@ -124,19 +124,32 @@ def test_alternatives_beyond_what_a_sampler_has_are_a_clear_error():
     scn = rk.scenario("planar2")
     T = scn.sample_targets(8, seed=2)
     with pytest.raises(rk.InvalidInputError, match="head"):
-        rk.make_sampler("robkinet").setup(scn, TINY.replace(heads=2)).sample(T, n=3)
+        rk.make_sampler("robkinet").setup(scn, TINY.replace(heads=2)).sample_many(T, 3)
     four = rk.make_sampler("robkinet").setup(scn, TINY.replace(heads=4))
-    all4, ok4 = four.sample(T, n=4)
-    best2, ok2 = four.sample(T, n=2)
+    all4, ok4 = four.sample_many(T, 4)
+    best2, ok2 = four.sample_many(T, 2)
     assert best2.shape == (8, 2, 2) and ok2.shape == (8, 2)  # the n best of the 4 heads
     assert torch.equal(best2, all4[:, :2]) and torch.equal(ok2, ok4[:, :2])
-    ref, ref_ok = four.sample(T, n=3, refine=True)
+    ref, ref_ok = four.sample_many(T, 3, refine=True)
     assert ref.shape == (8, 3, 2) and torch.equal(scn.check(ref[:, 2], T).ok, ref_ok[:, 2])
     rs = rk.make_sampler("rs").setup(scn, TINY)
-    configs, ok = rs.sample(T, n=5)
+    configs, ok = rs.sample_many(T, 5)
     assert configs.shape == (8, 5, 2) and ok.shape == (8, 5)
     assert (configs[:, 0] != configs[:, 1]).any()  # independent proposals
-    with pytest.raises(rk.InvalidInputError, match="attempts"):
+    with pytest.raises(rk.InvalidInputError, match="k: expected"):
+        rs.sample_many(T, 0)
+
+
+def test_the_old_spelling_sample_n_warns_and_answers_as_sample_many():
+    scn = rk.scenario("planar2")
+    T = scn.sample_targets(8, seed=2)
+    four = rk.make_sampler("robkinet").setup(scn, TINY.replace(heads=4))
+    with pytest.warns(DeprecationWarning, match="sample_many"):
+        old, old_ok = four.sample(T, n=3)
+    new, new_ok = four.sample_many(T, 3)
+    assert torch.equal(old, new) and torch.equal(old_ok, new_ok)
+    rs = rk.make_sampler("rs").setup(scn, TINY)
+    with pytest.warns(DeprecationWarning), pytest.raises(rk.InvalidInputError, match="attempts"):
         rs.sample(T, n=2, attempts=3)
     with pytest.raises(rk.InvalidInputError, match="heads"):
         rk.make_sampler("ddpg").setup(scn, TINY.replace(heads=2))

@@ -4,8 +4,8 @@ import pytest
 import torch
 
 import robkinet as rk
-from robkinet.cli import HELD_OUT_SEED
 from robkinet.pretrained import PRETRAINED_NAMES, pretrained_dir
+from robkinet.scenarios import HELD_OUT_SEED
 
 
 def test_planar2_shipped_sampler_is_accurate():
@@ -32,7 +32,7 @@ def test_ammr_dc_shipped_sampler_answers_bases():
     assert configs.shape == (300, 3) and float(ok.float().mean()) >= 0.995
     assert bool(s.scenario.ws.base_ok(configs[ok, 1:3]).all())
     # two heads: two alternative bases per bolt, best first
-    both, ok2 = s.sample(T, n=2)
+    both, ok2 = s.sample_many(T, 2)
     assert both.shape == (300, 2, 3) and torch.equal(both[:, 0], configs)
     assert float(ok2[:, 1].float().mean()) > 0.9
 

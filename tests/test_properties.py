@@ -359,6 +359,6 @@ def test_ammr_dc_labels_pass_the_check_and_fk_of_their_arm_reaches_the_bolt(seed
     scn = SCENARIOS["ammr-dc"]
     T, base = scn.sample_labelled(4, seed=seed, dtype=torch.float64)
     assert bool(scn.check(base, T).ok.all())
-    q9 = scn.arm_configuration(base, T)
+    q9 = scn.full_configuration(base, T)
     pos, rot = pose_error(scn.robot.forward(q9), T)
     assert float(pos.max()) <= 1e-3 and float(rot.max()) <= math.radians(1.0)

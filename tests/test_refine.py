@@ -4,9 +4,8 @@ import pytest
 import torch
 
 import robkinet as rk
-from robkinet.cli import HELD_OUT_SEED
 from robkinet.refine import log_so3, pose_residual, refine, residual_jacobian
-from robkinet.scenarios import Workstation
+from robkinet.scenarios import HELD_OUT_SEED, Workstation
 
 from .conftest import random_q
 
@@ -16,15 +15,15 @@ from .conftest import random_q
 def test_jacobian_matches_finite_differences(name, rotation):
     chain = rk.robot(name)
     q = random_q(chain, (16,), seed=1)
-    T = chain._forward(random_q(chain, (16,), seed=2))
+    T = chain.forward_unchecked(random_q(chain, (16,), seed=2))
     r, J = residual_jacobian(chain, q, T, rotation)
     assert r.shape == (16, 6 if rotation else 3) and J.shape == (16, r.shape[1], chain.dof)
     h = 1e-6
-    fd = torch.stack([(pose_residual(chain._forward(q + h * e), T, rotation)
-                       - pose_residual(chain._forward(q - h * e), T, rotation)) / (2 * h)
+    fd = torch.stack([(pose_residual(chain.forward_unchecked(q + h * e), T, rotation)
+                       - pose_residual(chain.forward_unchecked(q - h * e), T, rotation)) / (2 * h)
                       for e in torch.eye(chain.dof, dtype=torch.float64)], dim=-1)
     assert float((J - fd).abs().max()) < 1e-7
-    assert torch.allclose(r, pose_residual(chain._forward(q), T, rotation))
+    assert torch.allclose(r, pose_residual(chain.forward_unchecked(q), T, rotation))
 
 
 def test_log_so3_is_axis_times_angle():
@@ -60,7 +59,7 @@ def test_planar2_refines_perturbed_starts_to_1e_5_m_within_limits():
 def test_refine_wraps_periodic_joints_and_clamps_bounded_ones():
     scn = rk.scenario("planar2")
     goal = torch.tensor([[math.pi - 0.02, 1.0], [0.3, 5 * math.pi / 6 - 1e-3]], dtype=torch.float64)
-    T = scn.robot._forward(goal)
+    T = scn.robot.forward_unchecked(goal)
     # θ1 starts just across the ±π seam; θ2 starts beyond its upper limit
     start = torch.tensor([[-math.pi + 0.02, 1.05], [0.25, 5 * math.pi / 6 + 0.3]], dtype=torch.float64)
     q = refine(scn, start, T)
@@ -71,7 +70,7 @@ def test_refine_wraps_periodic_joints_and_clamps_bounded_ones():
 def test_refine_never_leaves_the_limits_for_unreachable_targets():
     scn = rk.scenario("planar2")
     # θ2 beyond both elbows' limits: inside the inner dead zone of the workspace
-    T = scn.robot._forward(torch.tensor([[0.0, 5 * math.pi / 6 + 0.2]], dtype=torch.float64))
+    T = scn.robot.forward_unchecked(torch.tensor([[0.0, 5 * math.pi / 6 + 0.2]], dtype=torch.float64))
     q = refine(scn, torch.tensor([[0.1, 2.0]], dtype=torch.float64), T)
     assert bool(((q >= scn.lower) & (q <= scn.upper)).all())
     assert float(q[0, 1]) == pytest.approx(5 * math.pi / 6)  # pressed against the limit
@@ -137,7 +136,7 @@ def test_sample_n_with_refine_refines_every_alternative():
     cfg = rk.TrainConfig(hidden=(16,), heads=2, seed=0)
     s = rk.make_sampler("robkinet").setup(rk.scenario("planar2"), cfg)
     T = s.scenario.sample_targets(50, seed=1)
-    q, ok = s.sample(T, n=2, refine=True)
+    q, ok = s.sample_many(T, 2, refine=True)
     assert q.shape == (50, 2, 2) and ok.shape == (50, 2)
     assert float(ok[:, 0].double().mean()) >= 0.9  # an untrained network, refined
 

@@ -161,7 +161,7 @@ def partial_run(tmp_path_factory):
     """A run stopped after 2 of 4 epochs (checkpoint.ckpt, config.json, metrics.json)."""
     run = tmp_path_factory.mktemp("partial") / "run"
     cfg = rk.TrainConfig(epochs=4, n_train=256, n_eval=64, batch_size=128, hidden=(8,))
-    rk.make_sampler("robkinet").fit(rk.scenario("planar2"), cfg, out_dir=run, progress=False,
+    rk.fit(rk.make_sampler("robkinet"), rk.scenario("planar2"), cfg, out_dir=run, progress=False,
                                     stop_after=2)
     return run
 
@@ -219,11 +219,11 @@ def test_resume_after_the_last_epoch_only_writes_the_results(tmp_path, partial_r
     run = tmp_path / "run"
     shutil.copytree(partial_run, run)
     cfg = rk.TrainConfig(epochs=4, n_train=256, n_eval=64, batch_size=128, hidden=(8,))
-    h = rk.make_sampler("robkinet").fit(rk.scenario("planar2"), cfg, out_dir=run, resume=True,
+    h = rk.fit(rk.make_sampler("robkinet"), rk.scenario("planar2"), cfg, out_dir=run, resume=True,
                                         progress=False)
     (run / MODEL).unlink()
     (run / METRICS).unlink()
-    h2 = rk.make_sampler("robkinet").fit(rk.scenario("planar2"), cfg, out_dir=run, resume=True,
+    h2 = rk.fit(rk.make_sampler("robkinet"), rk.scenario("planar2"), cfg, out_dir=run, resume=True,
                                          progress=False)
     assert h2 == h and (run / MODEL).exists()
     assert json.loads((run / METRICS).read_text())["history"] == h
@@ -238,7 +238,7 @@ def test_ann_same_seed_is_bit_identical_other_seed_is_not():
     cfg = rk.TrainConfig(method="ann", epochs=2, n_train=1024, n_eval=128, batch_size=128,
                          hidden=(32, 32))
     runs = [rk.make_sampler("ann") for _ in range(3)]
-    hist = [s.fit(scn, cfg.replace(seed=1 if i == 2 else 0), progress=False)
+    hist = [rk.fit(s, scn, cfg.replace(seed=1 if i == 2 else 0), progress=False)
             for i, s in enumerate(runs)]
     _assert_identical([_no_timing(r) for r in hist[0]], [_no_timing(r) for r in hist[1]])
     _assert_identical(_weights(runs[0]), _weights(runs[1]))
@@ -254,10 +254,10 @@ def test_ddpg_same_seed_and_resume_are_bit_identical(tmp_path):
     cfg = rk.TrainConfig(method="ddpg", epochs=2, n_train=256, n_eval=64, batch_size=128,
                          hidden=(16, 16))
     a = rk.make_sampler("ddpg")
-    ha = a.fit(scn, cfg, progress=False)
-    rk.make_sampler("ddpg").fit(scn, cfg, out_dir=tmp_path, progress=False, stop_after=1)
+    ha = rk.fit(a, scn, cfg, progress=False)
+    rk.fit(rk.make_sampler("ddpg"), scn, cfg, out_dir=tmp_path, progress=False, stop_after=1)
     b = rk.make_sampler("ddpg")
-    hb = b.fit(scn, cfg, out_dir=tmp_path, resume=True, progress=False)
+    hb = rk.fit(b, scn, cfg, out_dir=tmp_path, resume=True, progress=False)
     _assert_identical([_no_timing(r) for r in ha], [_no_timing(r) for r in hb])
     _assert_identical(_weights(a), _weights(b))
     _assert_identical(_weights(b), load_checkpoint(tmp_path / MODEL)["model"])
@@ -313,9 +313,9 @@ def test_python_api_type_errors_are_invalid_input():
     with pytest.raises(rk.InvalidInputError, match="scenario: expected a Scenario"):
         rk.make_sampler("rs").setup("planar2", rk.TrainConfig())
     with pytest.raises(rk.InvalidInputError, match="config: expected a TrainConfig"):
-        rk.make_sampler("robkinet").fit(scn, {"epochs": 1})
+        rk.fit(rk.make_sampler("robkinet"), scn, {"epochs": 1})
     with pytest.raises(rk.InvalidInputError, match="method 'robkinet'.* fit got 'planar2' and 'ann'"):
-        rk.make_sampler("ann").fit(scn, rk.TrainConfig(epochs=1), out_dir="/tmp/robkinet-never")
+        rk.fit(rk.make_sampler("ann"), scn, rk.TrainConfig(epochs=1), out_dir="/tmp/robkinet-never")
     with pytest.raises(rk.InvalidInputError, match="not a UR-type arm"):
         from robkinet.kinematics.ur_ik import ur_ik
 

@@ -11,7 +11,7 @@ TINY = rk.TrainConfig(epochs=3, n_train=2048, n_eval=256, batch_size=128, hidden
 
 def test_loss_falls_and_drp_rises(tmp_path):
     s = rk.make_sampler("robkinet")
-    h = s.fit(rk.scenario("planar2"), TINY, out_dir=tmp_path, progress=False)
+    h = rk.fit(s, rk.scenario("planar2"), TINY, out_dir=tmp_path, progress=False)
     assert [r["epoch"] for r in h] == [0, 1, 2, 3]
     assert h[3]["loss"] < 0.5 * h[1]["loss"]
     assert h[0]["drp"] == 0.0 and h[3]["drp"] > 0.6
@@ -31,12 +31,12 @@ def _strip(h):
 def test_same_seed_gives_identical_weights_and_metrics():
     scn = rk.scenario("planar2")
     a, b = rk.make_sampler("robkinet"), rk.make_sampler("robkinet")
-    ha, hb = a.fit(scn, TINY, progress=False), b.fit(scn, TINY, progress=False)
+    ha, hb = rk.fit(a, scn, TINY, progress=False), rk.fit(b, scn, TINY, progress=False)
     assert _strip(ha) == _strip(hb)
     for x, y in zip(a.net.state_dict().values(), b.net.state_dict().values(), strict=True):
         assert torch.equal(x, y)
     c = rk.make_sampler("robkinet")
-    hc = c.fit(scn, TINY.replace(seed=1), progress=False)
+    hc = rk.fit(c, scn, TINY.replace(seed=1), progress=False)
     assert hc[-1]["loss"] != ha[-1]["loss"]
 
 
@@ -47,7 +47,7 @@ class _Interrupt(Exception):
 def test_interrupted_run_resumes_to_the_same_result(tmp_path):
     scn = rk.scenario("planar2")
     ref = rk.make_sampler("robkinet")
-    h_ref = ref.fit(scn, TINY, out_dir=tmp_path / "ref", progress=False)
+    h_ref = rk.fit(ref, scn, TINY, out_dir=tmp_path / "ref", progress=False)
 
     steps = {"n": 0}
 
@@ -57,11 +57,11 @@ def test_interrupted_run_resumes_to_the_same_result(tmp_path):
             raise _Interrupt
 
     with pytest.raises(_Interrupt):
-        rk.make_sampler("robkinet").fit(scn, TINY, out_dir=tmp_path / "cut", progress=False,
+        rk.fit(rk.make_sampler("robkinet"), scn, TINY, out_dir=tmp_path / "cut", progress=False,
                                         on_step=die_in_epoch_3)
     assert not (tmp_path / "cut" / MODEL).exists()  # the run did not finish
     res = rk.make_sampler("robkinet")
-    h_res = res.fit(scn, TINY, out_dir=tmp_path / "cut", resume=True, progress=False)
+    h_res = rk.fit(res, scn, TINY, out_dir=tmp_path / "cut", resume=True, progress=False)
     assert _strip(h_res) == _strip(h_ref)
     for a, b in zip(ref.net.state_dict().values(), res.net.state_dict().values(), strict=True):
         assert torch.equal(a, b)
@@ -69,25 +69,25 @@ def test_interrupted_run_resumes_to_the_same_result(tmp_path):
 
 def test_existing_run_is_not_overwritten(tmp_path):
     scn = rk.scenario("planar2")
-    rk.make_sampler("robkinet").fit(scn, TINY.replace(epochs=1), out_dir=tmp_path, progress=False)
+    rk.fit(rk.make_sampler("robkinet"), scn, TINY.replace(epochs=1), out_dir=tmp_path, progress=False)
     before = (tmp_path / MODEL).read_bytes()
     with pytest.raises(rk.RunDirectoryError, match="already holds a run"):
-        rk.make_sampler("robkinet").fit(scn, TINY, out_dir=tmp_path, progress=False)
+        rk.fit(rk.make_sampler("robkinet"), scn, TINY, out_dir=tmp_path, progress=False)
     assert (tmp_path / MODEL).read_bytes() == before
 
 
 def test_resume_with_other_config_is_refused(tmp_path):
     scn = rk.scenario("planar2")
-    rk.make_sampler("robkinet").fit(scn, TINY.replace(epochs=1), out_dir=tmp_path, progress=False)
+    rk.fit(rk.make_sampler("robkinet"), scn, TINY.replace(epochs=1), out_dir=tmp_path, progress=False)
     with pytest.raises(rk.RunDirectoryError, match="differs in: lr"):
-        rk.make_sampler("robkinet").fit(scn, TINY.replace(epochs=1, lr=0.1), out_dir=tmp_path,
+        rk.fit(rk.make_sampler("robkinet"), scn, TINY.replace(epochs=1, lr=0.1), out_dir=tmp_path,
                                         resume=True, progress=False)
 
 
 def test_load_run_and_corrupt_model(tmp_path):
     scn = rk.scenario("planar2")
     s = rk.make_sampler("robkinet")
-    s.fit(scn, TINY.replace(epochs=1), out_dir=tmp_path, progress=False)
+    rk.fit(s, scn, TINY.replace(epochs=1), out_dir=tmp_path, progress=False)
     loaded = rk.load_run(tmp_path)
     T = scn.sample_targets(32, seed=1)
     assert torch.equal(loaded.sample(T)[0], s.sample(T)[0])
@@ -108,9 +108,9 @@ def test_config_validation():
 def test_stop_at_drp_ends_early_and_stays_resumable(tmp_path):
     scn = rk.scenario("planar2")
     cfg = TINY.replace(epochs=6)
-    h = rk.make_sampler("robkinet").fit(scn, cfg, out_dir=tmp_path, progress=False,
+    h = rk.fit(rk.make_sampler("robkinet"), scn, cfg, out_dir=tmp_path, progress=False,
                                         stop_at_drp=0.5)
     first = next(r["epoch"] for r in h if r["drp"] >= 0.5)
     assert h[-1]["epoch"] == first < 6 and not (tmp_path / MODEL).exists()
-    h2 = rk.make_sampler("robkinet").fit(scn, cfg, out_dir=tmp_path, resume=True, progress=False)
+    h2 = rk.fit(rk.make_sampler("robkinet"), scn, cfg, out_dir=tmp_path, resume=True, progress=False)
     assert h2[-1]["epoch"] == 6 and (tmp_path / MODEL).exists()

@@ -67,7 +67,7 @@ def test_product_form_fk_equals_pytorch_kinematics(rel, end, base):
     q = random_q(chain, (50,), seed=7)
     pk_chain = chain._pk_chain
     ref = pk_chain.forward_kinematics_tensor(q)[int(pk_chain.get_frame_indices(end)[0])]
-    assert float((chain._forward(q) - ref).abs().max()) < 1e-12
+    assert float((chain.forward_unchecked(q) - ref).abs().max()) < 1e-12
     J_pk = pk_chain.jacobian_tensor(q)
     assert float((chain.jacobian(q)[1] - J_pk).abs().max()) < 1e-12
 
@@ -77,7 +77,7 @@ def test_panda_jacobian_matches_finite_differences(mobile):
     chain = rk.robot_from_urdf(example_urdf(PANDA[0]), PANDA[1], mobile=mobile)
     q = random_q(chain, (10,), seed=6)
     T, J = chain.jacobian(q)
-    assert J.shape == (10, 6, chain.dof) and torch.allclose(T, chain._forward(q), atol=1e-14)
+    assert J.shape == (10, 6, chain.dof) and torch.allclose(T, chain.forward_unchecked(q), atol=1e-14)
     assert float((J - fd_geometric_jacobian(chain, q)).abs().max()) < 1e-7
 
 

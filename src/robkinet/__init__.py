@@ -1,24 +1,29 @@
 """robkinet: kinematics-informed neural networks that sample configurations in a robot's
-continuous feasible set. See DESIGN §5 for the public contract."""
+continuous feasible set.
+
+The public contract: :func:`robot` (chains with ``forward``, ``jacobian``, ``joint_limits``),
+:func:`scenario` (``sample_targets``, ``check``, ``loss``), samplers (:func:`make_sampler`,
+:func:`pretrained`; ``sample``, ``sample_many``), the shared training loop :func:`fit`,
+:func:`evaluate` and :func:`load_run`. docs/architecture.md describes the layers.
+"""
 
 from __future__ import annotations
 
-__version__ = "0.1.0"
-
-from .config import TrainConfig  # noqa: E402
-from .errors import (  # noqa: E402
+from ._version import __version__
+from .config import TrainConfig
+from .errors import (
     CheckpointError,
     InvalidInputError,
     RobkinetError,
     RunDirectoryError,
     UnknownNameError,
 )
-from .kinematics.urdf import robot_from_urdf  # noqa: E402
-from .methods import Sampler, make_sampler  # noqa: E402
-from .pretrained import pretrained  # noqa: E402
-from .robots import robot  # noqa: E402
-from .scenarios import CheckResult, Scenario, scenario  # noqa: E402
-from .training import evaluate, fit, load_run  # noqa: E402
+from .kinematics.urdf import robot_from_urdf
+from .methods import Sampler, make_sampler
+from .pretrained import pretrained
+from .robots import robot
+from .scenarios import CheckResult, Scenario, scenario
+from .training import evaluate, fit, load_run
 
 __all__ = [
     "__version__",

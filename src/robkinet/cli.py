@@ -14,10 +14,10 @@ from pathlib import Path
 
 from .config import TrainConfig, load_config
 from .errors import RobkinetError
+from .scenarios import HELD_OUT_SEED
 
 __all__ = ["main", "build_parser"]
 
-HELD_OUT_SEED = 20_260_001  #: seed of held-out test targets (never used for training or eval)
 
 
 # -- config flags generated from the dataclass ------------------------------------------
@@ -112,9 +112,10 @@ def cmd_sample(args) -> int:
     print("configuration: " + ", ".join(
         f"{n} = {v:+.6f}" + (f" ({math.degrees(v):+.2f} deg)" if n.startswith(("theta", "q", "psi"))
                              else "") for n, v in zip(scn.output_names, q, strict=True)))
-    if hasattr(scn, "arm_configuration"):  # decoupled control: the arm from the closed-form IK
-        arm = scn.arm_configuration(configs, target.to(configs))[0, 3:].tolist()
-        print("arm (best IK branch): " + ", ".join(f"q{i + 1} = {v:+.6f}" for i, v in enumerate(arm)))
+    if scn.out_dim != scn.robot.dof:  # a partial answer (ammr-dc's base): the rest of the robot
+        full = scn.full_configuration(configs, target.to(configs))[0].tolist()
+        rest = zip(scn.robot.joint_names[scn.out_dim:], full[scn.out_dim:], strict=True)
+        print("rest of the configuration: " + ", ".join(f"{n} = {v:+.6f}" for n, v in rest))
     rot = (f", rotation error {math.degrees(float(res.rotation_error[0])):.4f} deg"
            if scn.rotation_tolerance is not None else "")
     print(f"check: {'ok' if bool(ok[0]) else 'FAILED'} — position error "

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from .config import TrainConfig
 from .methods import make_sampler
-from .scenarios import scenario
+from .scenarios import HELD_OUT_SEED, scenario
 from .training import evaluate, fit, summarize
 
 __all__ = ["DEMO_CONFIG", "run_demo"]
@@ -20,7 +20,6 @@ DEMO_CONFIG = TrainConfig(scenario="planar2", method="robkinet", seed=0, epochs=
 def run_demo(out: Path, epochs: int | None = None, progress: bool = True) -> Path:
     """Train, evaluate on 2,000 held-out targets, plot; returns the report's path."""
     from . import plots
-    from .cli import HELD_OUT_SEED
 
     config = DEMO_CONFIG if epochs is None else DEMO_CONFIG.replace(epochs=epochs)
     run = out / "run"

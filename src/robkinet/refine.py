@@ -7,14 +7,14 @@ solves ``(JᵀJ + λI) δ = −Jᵀr`` for every pair at once (``J`` from the ch
 geometric Jacobian, :func:`residual_jacobian`), projects ``q + δ`` back into the
 constraints — joints clamped to their limits (a joint held on a limit that the step pushes further
 out is frozen and the step re-solved without it), a joint whose range spans a full turn wrapped
-into it instead, and for the AMMR the base moved out of the keep-out zone and into the
-workcell (:meth:`~robkinet.scenarios.Workstation.project_base`) — and keeps the step only if it
+into it instead, then the scenario's own :meth:`~robkinet.scenarios.Scenario.project` (the
+AMMR moves its base out of the keep-out zone and into the workcell) — and keeps the step only if it
 lowers ``‖r‖²`` (then ``λ`` shrinks ×10, else it grows ×10, per pair). Everything runs in
 float64; the result comes back in the input's dtype.
 
 The refinement works in the robot's full configuration space. For ``ammr-dc``, whose network
 answers only the base, that is the whole-body sense: the 9-DOF start is the base with the best
-closed-form IK branch (:meth:`~robkinet.scenarios.AmmrDC.arm_configuration`), LM moves base and
+closed-form IK branch (:meth:`~robkinet.scenarios.AmmrDC.full_configuration`), LM moves base and
 arm together, and the refined base is returned — the check then recomputes the arm from it by
 the closed-form IK, which is exact wherever the refined whole-body configuration reaches.
 """
@@ -56,7 +56,7 @@ def residual_jacobian(chain, q: torch.Tensor, targets: torch.Tensor, rotation: b
     left-multiplies ``R*ᵀ R`` by ``exp([R*ᵀ ω]×)``). Both come back detached (no gradient).
     """
     with torch.no_grad():
-        T, Jg = chain._jacobian(q.detach())
+        T, Jg = chain.jacobian_unchecked(q.detach())
         r = pose_residual(T, targets, rotation)
         if not rotation:
             return r, Jg[:, :3]
@@ -65,28 +65,20 @@ def residual_jacobian(chain, q: torch.Tensor, targets: torch.Tensor, rotation: b
 
 
 class _FullSpace:
-    """The scenario's output space ↔ the robot's configuration space, and the projection."""
+    """The scenario's output space ↔ the robot's configuration space, and the projection
+    (the scenario's optional capabilities :meth:`~robkinet.scenarios.Scenario.full_configuration`,
+    ``from_full_configuration`` and ``project``)."""
 
     def __init__(self, scenario):
-        from .scenarios.ammr import AmmrScenario
-
         self.scenario, self.chain = scenario, scenario.robot
-        self.lift = None
-        if scenario.out_dim != self.chain.dof:
-            self.lift = getattr(scenario, "arm_configuration", None)
-            if self.lift is None:
-                raise InvalidInputError(f"{scenario.name}: cannot refine: its output space "
-                                        f"({scenario.out_dim}) is not the robot's ({self.chain.dof}) "
-                                        "and it has no arm_configuration()")
-        self.ws = scenario.ws if isinstance(scenario, AmmrScenario) else None
         self.rotation = scenario.rotation_tolerance is not None
         self._turns: dict[torch.device, torch.Tensor] = {}
 
     def to_full(self, configs, targets):
-        return configs if self.lift is None else self.lift(configs, targets)
+        return self.scenario.full_configuration(configs, targets)
 
     def from_full(self, q):
-        return q if self.lift is None else q[..., : self.scenario.out_dim]
+        return self.scenario.from_full_configuration(q)
 
     def turns(self, q):
         """``(dof,)`` bool: revolute joints whose range spans a full turn (wrapped, never
@@ -107,9 +99,7 @@ class _FullSpace:
         turn = self.turns(q)
         wrapped = lo + torch.remainder(q - lo, TWO_PI)
         q = torch.where(turn & ((q < lo) | (q > hi)), wrapped, torch.minimum(torch.maximum(q, lo), hi))
-        if self.ws is not None:
-            q = torch.cat([q[..., :1], self.ws.project_base(q[..., 1:3]), q[..., 3:]], dim=-1)
-        return q
+        return self.scenario.project(q)
 
 
 def refine(scenario, configs, targets, iterations: int = 10, damping: float = 1e-6,
@@ -170,7 +160,7 @@ def _lm(space, q, T, iterations, damping, position_tol, rotation_tol):
         if bool(blocked.any()):
             step = torch.where(blocked, 0.0, _step(Ja * (~blocked)[:, None, :], ra, la, eye))
         q_new = space.project(qa + step)
-        r_new = pose_residual(chain._forward(q_new), T[act], rot)
+        r_new = pose_residual(chain.forward_unchecked(q_new), T[act], rot)
         accept = (r_new * r_new).sum(-1) < (ra * ra).sum(-1)
         lam[act] = torch.where(accept, (la / 10).clamp_min(1e-12), (la * 10).clamp_max(1e6))
         idx = act[accept]

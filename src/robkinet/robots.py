@@ -1,13 +1,18 @@
-"""Named robots with the values of DESIGN §2."""
+"""Named robots: the 2-link planar arm, the UR10e and the AMMR (the UR10e on a planar base).
+
+The registry :data:`ROBOTS` is the single source of names: :func:`robot` builds from it and the
+tests run their properties over every entry; a new robot is a factory plus one line there.
+"""
 
 from __future__ import annotations
 
 import math
 
 from .errors import lookup
-from .kinematics import Chain, DHChain, MobileBaseArm, PlanarChain, mount_offset
+from .kinematics import DEFAULT_BASE_LIMITS, Chain, DHChain, MobileBaseArm, PlanarChain, mount_offset
 
-__all__ = ["robot", "ROBOT_NAMES", "UR10E_DH", "UR10E_REACH", "AMMR_MOUNT_HEIGHT", "AMMR_BASE_LIMITS"]
+__all__ = ["robot", "ROBOTS", "ROBOT_NAMES", "UR10E_DH", "UR10E_REACH", "AMMR_MOUNT_HEIGHT",
+           "AMMR_BASE_LIMITS"]
 
 PI = math.pi
 
@@ -27,8 +32,9 @@ UR10E_REACH = math.hypot(-UR10E_DH["a"][1] - UR10E_DH["a"][2] + UR10E_DH["d"][4]
 
 #: Height of the UR10e base above the floor on the AMMR (m).
 AMMR_MOUNT_HEIGHT = 0.5
-#: Base (ψ, x, y) limits of the AMMR: yaw a full turn, position inside the 2.5 m workcell box.
-AMMR_BASE_LIMITS = ([-PI, -2.5, -2.5], [PI, 2.5, 2.5])
+#: Base (ψ, x, y) limits of the AMMR: yaw a full turn, position inside the workcell's box,
+#: ±2.5 m about the pack's centre at the world origin (the default planar base's).
+AMMR_BASE_LIMITS = DEFAULT_BASE_LIMITS
 
 
 def _planar2() -> Chain:
@@ -44,10 +50,12 @@ def _ammr9() -> Chain:
                          name="ammr9")
 
 
-_ROBOTS = {"planar2": _planar2, "ur10e": _ur10e, "ammr9": _ammr9}
-ROBOT_NAMES = tuple(_ROBOTS)
+#: name → factory of every named robot (the single source: :data:`ROBOT_NAMES` and the tests'
+#: parametrisation come from it)
+ROBOTS = {"planar2": _planar2, "ur10e": _ur10e, "ammr9": _ammr9}
+ROBOT_NAMES = tuple(ROBOTS)
 
 
 def robot(name: str) -> Chain:
     """A named robot: ``"planar2"``, ``"ur10e"`` or ``"ammr9"``. Each call builds a new object."""
-    return lookup("robot", _ROBOTS, name)()
+    return lookup("robot", ROBOTS, name)()

@@ -18,7 +18,7 @@ from pathlib import Path
 import torch
 from tqdm.auto import tqdm
 
-from . import __version__
+from ._version import __version__
 from .checkpoint import atomic_write_json, load_checkpoint, remove_stale_temporaries, save_checkpoint
 from .config import TrainConfig, load_config
 from .errors import CheckpointError, InvalidInputError, RunDirectoryError

@@ -13,20 +13,17 @@ from pathlib import Path
 
 from ..checkpoint import atomic_write_json
 from ..config import TrainConfig
-from ..methods import make_sampler
+from ..methods import METHOD_NAMES, TRAINABLE, make_sampler
 from ..metrics import optimisation_factor
+from ..scenarios import HELD_OUT_SEED
 from ..scenarios import scenario as make_scenario
 from ..training import CHECKPOINT, METRICS, MODEL, evaluate, fit, load_run, summarize
 from ..validation import check_count
 from .budgets import Budget
 
-__all__ = ["PAPER", "tune", "trained_run", "table1", "table2", "TRAINABLE", "ALL_METHODS"]
+__all__ = ["PAPER", "tune", "trained_run", "table1", "table2"]
 
-TRAINABLE = ("ann", "ddpg", "robkinet")
-ALL_METHODS = ("rs", "ann", "ddpg", "robkinet")
-TEST_SEED = 20_260_001  # the held-out targets of `robkinet evaluate`
-
-#: The paper's figures (DESIGN §4), printed beside ours. None = "unreachable".
+#: The paper's figures (its Tables 1 and 2), printed beside ours. None = "unreachable".
 PAPER = {
     "table1": {
         "planar2": {"ann": 83.67, "ddpg": 321.67, "robkinet": 4.33},
@@ -42,7 +39,7 @@ PAPER = {
 
 
 def base_config(scn_name: str, method: str, b: Budget) -> TrainConfig:
-    return TrainConfig(scenario=scn_name, method=method, epochs=b.caps(scn_name).get(method, 1),
+    return TrainConfig(scenario=scn_name, method=method, epochs=b.cap(scn_name, method),
                        n_train=b.n_train, n_eval=b.n_eval, hidden=b.hidden)
 
 
@@ -124,7 +121,7 @@ def table1(scn_name: str, seeds: int, b: Budget, out: Path, progress: bool = Tru
 
         rows.append({
             "scenario": scn_name, "method": method, "budget": b.name,
-            "epochs_cap": b.caps(scn_name)[method],
+            "epochs_cap": b.cap(scn_name, method),
             "epochs_to_98_drp": {"mean": mean("epochs_to_98_drp"), "per_seed": e},
             "steps_to_98_drp": mean("steps_to_98_drp"),
             "samples_to_98_drp": mean("samples_to_98_drp"),
@@ -142,9 +139,9 @@ def table1(scn_name: str, seeds: int, b: Budget, out: Path, progress: bool = Tru
 
 def table2(scn_name: str, b: Budget, out: Path, progress: bool = True) -> list[dict]:
     """Sampling accuracy on ``b.n_test`` held-out targets at attempt 1 and within 300."""
-    targets = make_scenario(scn_name).sample_targets(b.n_test, seed=TEST_SEED)
+    targets = make_scenario(scn_name).sample_targets(b.n_test, seed=HELD_OUT_SEED)
     rows = []
-    for method in ALL_METHODS:
+    for method in METHOD_NAMES:
         sampler, _ = trained_run(scn_name, method, 0, b, out, progress)
         one = evaluate(sampler, targets, attempts=1)
         many = evaluate(sampler, targets, attempts=b.attempts)

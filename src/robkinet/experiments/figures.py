@@ -11,11 +11,11 @@ from pathlib import Path
 import torch
 
 from ..errors import InvalidInputError
-from ..methods import make_sampler
+from ..methods import TRAINABLE, make_sampler, method_class
 from ..scenarios import scenario as make_scenario
 from ..training import fit
 from .budgets import Budget
-from .comparison import TRAINABLE, tune
+from .comparison import tune
 
 __all__ = ["make_figures", "FIGURE_EPOCHS"]
 
@@ -60,14 +60,11 @@ def make_figures(scn_name: str, b: Budget, out: Path, progress: bool = True) -> 
     return [
         plots.plot_cfs(scn, probes[:3], figdir / "a_cfs.png"),
         plots.plot_training_tracks(scn, probes, tracks, figdir / "b_outputs_over_training.png"),
-        plots.plot_drp({_label(m): h for m, h in histories.items()}, figdir / "c_drp.png"),
-        plots.plot_grad_pca({_label(m): h for m, h in histories.items()}, figdir / "d_grad_pca.png"),
+        plots.plot_drp({method_class(m).label: h for m, h in histories.items()}, figdir / "c_drp.png"),
+        plots.plot_grad_pca({method_class(m).label: h for m, h in histories.items()},
+                            figdir / "d_grad_pca.png"),
         plots.plot_q_maps(scn, q_targets, grid, qmaps, true, figdir / "e_critic_q_maps.png"),
     ]
-
-
-def _label(method: str) -> str:
-    return {"ann": "ANN", "ddpg": "DDPG", "robkinet": "RobKiNet"}[method]
 
 
 def _theta_grid(scn, n: int) -> torch.Tensor:

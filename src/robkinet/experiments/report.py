@@ -6,11 +6,9 @@ import json
 from pathlib import Path
 
 from ..checkpoint import atomic_write_bytes, atomic_write_json
+from ..methods import method_class
 
 __all__ = ["merge_rows", "table1_markdown", "table2_markdown", "write_table"]
-
-LABEL = {"rs": "RS", "ann": "ANN", "ddpg": "DDPG", "robkinet": "RobKiNet"}
-
 
 def merge_rows(path: Path, rows: list[dict]) -> list[dict]:
     """Rows already in ``path`` for other scenarios, plus ``rows`` (which replace theirs)."""
@@ -36,7 +34,7 @@ def table1_markdown(rows: list[dict]) -> str:
                 else f"not reached within {r['epochs_cap']}")
         paper = r["paper_epochs"]
         out.append(
-            f"| {r['scenario']} | {LABEL[r['method']]} | {mean} ({per}) | "
+            f"| {r['scenario']} | {method_class(r['method']).label} | {mean} ({per}) | "
             f"{'unreachable' if paper is None else paper} | "
             f"{_num(r['factor_vs_ddpg'], '{:.2f}×', '—')} | {_num(r['steps_to_98_drp'], '{:.0f}', '—')} | "
             f"{_num(r['samples_to_98_drp'], '{:.0f}', '—')} | "
@@ -50,7 +48,8 @@ def table2_markdown(rows: list[dict]) -> str:
            "targets | budget |", "|---|---|---|---|---|---|---|"]
     for r in rows:
         paper = r["paper_accuracy_percent"]
-        out.append(f"| {r['scenario']} | {LABEL[r['method']]} | {100 * r['accuracy_at_1']:.2f} % | "
+        label = method_class(r["method"]).label
+        out.append(f"| {r['scenario']} | {label} | {100 * r['accuracy_at_1']:.2f} % | "
                    f"{100 * r['accuracy_at_300']:.2f} % | {paper} % | {r['n_targets']} | "
                    f"{r['budget']} |")
     return "\n".join(out) + "\n"

@@ -114,8 +114,9 @@ def search_spec(scenario: str, method: str, budget: str = "smoke", *, num_sample
     no gradient PCA, and ``overrides``) with one point's ``hidden``, ``lr`` and ``batch_size``,
     for ``base.epochs`` epochs (the budget's cap for the method) unless ASHA stops it.
     """
+    from ..methods import TRAINABLE
     from ..scenarios import scenario as make_scenario
-    from .comparison import TRAINABLE, base_config
+    from .comparison import base_config
 
     if method not in TRAINABLE:
         raise UnknownNameError("trainable method", str(method), TRAINABLE)

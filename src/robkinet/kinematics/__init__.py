@@ -1,6 +1,6 @@
 """Differentiable kinematics: SE(3) helpers and batched chains."""
 
-from .chains import Chain, DHChain, MobileBaseArm, PlanarChain, mount_offset
+from .chains import DEFAULT_BASE_LIMITS, Chain, DHChain, MobileBaseArm, PlanarChain, mount_offset
 from .transforms import (
     compose,
     exp_so3,
@@ -16,6 +16,7 @@ from .transforms import (
 from .urdf import UrdfChain, robot_from_urdf
 
 __all__ = [
+    "DEFAULT_BASE_LIMITS",
     "Chain",
     "DHChain",
     "MobileBaseArm",

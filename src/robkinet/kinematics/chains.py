@@ -7,6 +7,8 @@ float64 gradient checks on the CPU.
 
 from __future__ import annotations
 
+import math
+from abc import ABC, abstractmethod
 from collections.abc import Sequence
 
 import torch
@@ -15,14 +17,21 @@ from ..errors import InvalidInputError
 from ..validation import check_trailing
 from .transforms import compose, make_transform, rot_z, translation, vee_so3
 
-__all__ = ["Chain", "PlanarChain", "DHChain", "MobileBaseArm"]
+__all__ = ["Chain", "PlanarChain", "DHChain", "MobileBaseArm", "mount_offset", "DEFAULT_BASE_LIMITS"]
+
+#: ``(lower, upper)`` of a planar base's ``(ψ, x, y)`` when none are given: yaw a full turn,
+#: position within a 5 m × 5 m square about the world origin (radians, metres)
+DEFAULT_BASE_LIMITS = ([-math.pi, -2.5, -2.5], [math.pi, 2.5, 2.5])
 
 
-class Chain:
+class Chain(ABC):
     """Base class: a serial chain with ``dof`` joints, limits and forward kinematics.
 
-    Subclasses implement :meth:`_forward` on already-validated tensors; the public
-    :meth:`forward` checks shape and finiteness at the boundary.
+    Subclasses implement :meth:`forward_unchecked` (and, for speed, :meth:`jacobian_unchecked`)
+    on already-validated tensors; the public :meth:`forward` and :meth:`jacobian` check shape
+    and finiteness at the boundary and then call them. The ``*_unchecked`` names are the fast
+    path for callers that validated their input once (a training loop, the refinement): a
+    malformed tensor there gives torch's error or a wrong answer, never robkinet's message.
     """
 
     name: str = "chain"
@@ -55,10 +64,12 @@ class Chain:
 
     def limits_like(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Joint limits in ``q``'s dtype and device, ``(dof,)`` each."""
-        c = self._constants(q)
+        c = self.constants_like(q)
         return c["lo"], c["hi"]
 
-    def _constants(self, like: torch.Tensor) -> dict[str, torch.Tensor]:
+    def constants_like(self, like: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The chain's constant tensors (``"lo"``, ``"hi"`` and the subclass's own, e.g. a DH
+        table) in ``like``'s dtype and device; cast once per (dtype, device) and cached."""
         key = (like.dtype, like.device)
         if key not in self._cache:
             self._cache[key] = {
@@ -72,31 +83,32 @@ class Chain:
     def forward(self, q) -> torch.Tensor:
         """``q (..., dof)`` → ``T_base_ee (..., 4, 4)``, the end-effector pose in the base frame."""
         q = check_trailing(q, "q", (self.dof,))
-        return self._forward(q)
+        return self.forward_unchecked(q)
 
     __call__ = forward
 
-    def _forward(self, q: torch.Tensor) -> torch.Tensor:  # pragma: no cover - abstract
-        raise NotImplementedError
+    @abstractmethod
+    def forward_unchecked(self, q: torch.Tensor) -> torch.Tensor:
+        """:meth:`forward` without validation: ``q (..., dof)`` finite, of a float dtype."""
 
     def jacobian(self, q) -> tuple[torch.Tensor, torch.Tensor]:
         """``q (..., dof)`` → ``(T_base_ee (..., 4, 4), J (..., 6, dof))``: the end-effector pose
         and its geometric Jacobian in the base frame, rows = linear velocity of the end-effector
         origin, then angular velocity (``ṗ = J[..., :3, :] q̇``, ``Ṙ Rᵀ = [J[..., 3:, :] q̇]×``).
 
-        The built-in and URDF chains compute it in closed form (:meth:`_jacobian`); the default
-        differentiates :meth:`_forward` by reverse-mode autodiff (12 passes over the batch).
+        The built-in and URDF chains compute it in closed form (:meth:`jacobian_unchecked`); the
+        default differentiates :meth:`forward_unchecked` by reverse-mode autodiff (12 passes over the batch).
         """
         q = check_trailing(q, "q", (self.dof,))
         batch = q.shape[:-1]
-        T, J = self._jacobian(q.reshape(-1, self.dof))
+        T, J = self.jacobian_unchecked(q.reshape(-1, self.dof))
         return T.reshape(*batch, 4, 4), J.reshape(*batch, 6, self.dof)
 
-    def _jacobian(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """:meth:`jacobian` on a validated ``q (n, dof)``."""
+    def jacobian_unchecked(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`jacobian` without validation, on a flat ``q (n, dof)``."""
         with torch.enable_grad():
             qq = q.detach().requires_grad_(True)
-            T = self._forward(qq)
+            T = self.forward_unchecked(qq)
             flat = torch.cat([T[:, :3, 3], T[:, :3, :3].flatten(1)], dim=-1)
             rows = [torch.autograd.grad(flat[:, i].sum(), qq, retain_graph=i < 11,
                                         allow_unused=True)[0] for i in range(12)]
@@ -132,23 +144,23 @@ class PlanarChain(Chain):
         """Maximum distance of the tip from the base (m)."""
         return float(self.lengths.sum())
 
-    def _forward(self, q):
-        lengths = self._constants(q)["lengths"]
+    def forward_unchecked(self, q):
+        lengths = self.constants_like(q)["lengths"]
         phi = torch.cumsum(q, dim=-1)
         x = (lengths * torch.cos(phi)).sum(-1)
         y = (lengths * torch.sin(phi)).sum(-1)
         p = torch.stack([x, y, torch.zeros_like(x)], dim=-1)
         return make_transform(rot_z(phi[..., -1]), p)
 
-    def _jacobian(self, q):
-        lengths = self._constants(q)["lengths"]
+    def jacobian_unchecked(self, q):
+        lengths = self.constants_like(q)["lengths"]
         phi = torch.cumsum(q, dim=-1)
         # joint j moves every link i >= j: ∂p/∂q_j = Σ_{i≥j} l_i (−sin φ_i, cos φ_i)
         dx = (-lengths * torch.sin(phi)).flip(-1).cumsum(-1).flip(-1)
         dy = (lengths * torch.cos(phi)).flip(-1).cumsum(-1).flip(-1)
         z = torch.zeros_like(dx)
         J = torch.stack([dx, dy, z, z, z, torch.ones_like(dx)], dim=-2)
-        return self._forward(q), J
+        return self.forward_unchecked(q), J
 
 
 class DHChain(Chain):
@@ -179,7 +191,7 @@ class DHChain(Chain):
 
     def link_transforms(self, q: torch.Tensor) -> torch.Tensor:
         """``q (..., dof)`` → ``A (..., dof, 4, 4)``, each joint's frame in its parent's."""
-        c = self._constants(q)
+        c = self.constants_like(q)
         th = q + c["offset"]
         ct, st = torch.cos(th), torch.sin(th)
         ca, sa = torch.cos(c["alpha"]).expand_as(th), torch.sin(c["alpha"]).expand_as(th)
@@ -193,14 +205,14 @@ class DHChain(Chain):
                     [z, sa, ca, d], [z, z, z, o]]
         return torch.stack([torch.stack(r, dim=-1) for r in rows], dim=-2)
 
-    def _forward(self, q):
+    def forward_unchecked(self, q):
         A = self.link_transforms(q)
         T = A[..., 0, :, :]
         for i in range(1, self.dof):
             T = T @ A[..., i, :, :]
         return T
 
-    def _jacobian(self, q):
+    def jacobian_unchecked(self, q):
         A = self.link_transforms(q)
         frames, T = [], None
         for i in range(self.dof):
@@ -252,14 +264,14 @@ class MobileBaseArm(Chain):
 
     def mount_pose(self, base: torch.Tensor) -> torch.Tensor:
         """``base (..., 3)`` → ``T_world_mount (..., 4, 4)``, the arm's base frame in the world."""
-        return self.base_pose(base) @ self._constants(base)["T_base_mount"]
+        return self.base_pose(base) @ self.constants_like(base)["T_base_mount"]
 
-    def _forward(self, q):
-        return compose(self.mount_pose(q[..., :3]), self.arm._forward(q[..., 3:]))
+    def forward_unchecked(self, q):
+        return compose(self.mount_pose(q[..., :3]), self.arm.forward_unchecked(q[..., 3:]))
 
-    def _jacobian(self, q):
+    def jacobian_unchecked(self, q):
         M = self.mount_pose(q[..., :3])
-        T_arm, J_arm = self.arm._jacobian(q[..., 3:])
+        T_arm, J_arm = self.arm.jacobian_unchecked(q[..., 3:])
         T = compose(M, T_arm)
         R = M[..., :3, :3]
         n = q.shape[0]

@@ -33,7 +33,7 @@ def _wrap(a: torch.Tensor) -> torch.Tensor:
 
 
 def _solve(chain: DHChain, T: torch.Tensor, clamp: bool):
-    c = chain._constants(T)
+    c = chain.constants_like(T)
     a2, a3, d4, d6 = c["a"][1], c["a"][2], c["d"][3], c["d"][5]
     eps = 1e-12
 

@@ -1,9 +1,9 @@
 """Serial chains from URDF files, through pytorch-kinematics (``pip install 'robkinet[urdf]'``).
 
 :func:`robot_from_urdf` returns a :class:`~robkinet.kinematics.Chain` like the built-in robots
-(``forward``, ``_forward``, ``joint_limits``, ``limits_like``, ``joint_names``), so scenarios,
-training, refinement and export use it unchanged; ``mobile=True`` mounts the arm on the planar
-base (ψ, x, y) of :class:`~robkinet.kinematics.MobileBaseArm`.
+(``forward``, ``forward_unchecked``, ``jacobian``, ``joint_limits``, ``limits_like``,
+``joint_names``), so scenarios, training, refinement and export use it unchanged;
+``mobile=True`` mounts the arm on the planar base (ψ, x, y) of :class:`~robkinet.kinematics.MobileBaseArm`.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from pathlib import Path
 import torch
 
 from ..errors import InvalidInputError, RobkinetError, UnknownNameError
-from .chains import Chain, MobileBaseArm, mount_offset
+from .chains import DEFAULT_BASE_LIMITS, Chain, MobileBaseArm, mount_offset
 from .transforms import hat_so3
 
 __all__ = ["UrdfChain", "robot_from_urdf", "example_urdf", "resolve_urdf", "EXAMPLE_PREFIX"]
@@ -90,7 +90,7 @@ class UrdfChain(Chain):
 
     def _local(self, q):
         """``q (n, dof)`` → each movable joint's transform from the previous one, ``(n, dof, 4, 4)``."""
-        c = self._constants(q)
+        c = self.constants_like(q)
         rev = c["revolute"]
         angle = (q * rev)[..., None, None]  # 0 for prismatic joints
         L = c["offsets"].expand(q.shape[0], -1, -1, -1).clone()
@@ -109,13 +109,13 @@ class UrdfChain(Chain):
             frames.append(frames[-1] @ L[:, i])
         return frames
 
-    def _forward(self, q):
+    def forward_unchecked(self, q):
         batch = q.shape[:-1]
-        T = self._frames(q.reshape(-1, self.dof))[-1] @ self._constants(q)["tail"]
+        T = self._frames(q.reshape(-1, self.dof))[-1] @ self.constants_like(q)["tail"]
         return T.reshape(*batch, 4, 4)
 
-    def _jacobian(self, q):
-        c = self._constants(q)
+    def jacobian_unchecked(self, q):
+        c = self.constants_like(q)
         frames = self._frames(q)
         F = torch.stack(frames, dim=1)  # (n, dof, 4, 4): the frame after each joint
         T = frames[-1] @ c["tail"]
@@ -201,7 +201,8 @@ def robot_from_urdf(path: str | Path, end_link: str, base_link: str | None = Non
 
     ``mobile=True`` mounts it ``mount_height`` metres above a planar base
     (``q = (ψ, x, y, q_arm...)``, :class:`~robkinet.kinematics.MobileBaseArm`), whose limits
-    ``base_limits = (lower, upper)`` default to the AMMR's (ψ a full turn, x, y in ±2.5 m).
+    ``base_limits = (lower, upper)`` default to :data:`~robkinet.kinematics.chains.DEFAULT_BASE_LIMITS`
+    (ψ a full turn, x, y in ±2.5 m, as the AMMR's).
     """
     import os
 
@@ -213,9 +214,7 @@ def robot_from_urdf(path: str | Path, end_link: str, base_link: str | None = Non
     arm = UrdfChain(path, end_link, base_link)
     if not mobile:
         return arm
-    from ..robots import AMMR_BASE_LIMITS
-
-    lo, hi = base_limits if base_limits is not None else AMMR_BASE_LIMITS
+    lo, hi = base_limits if base_limits is not None else DEFAULT_BASE_LIMITS
     return MobileBaseArm(arm, mount_offset(mount_height), lo, hi, name=f"mobile-{arm.name}")
 
 

@@ -1,9 +1,13 @@
-"""The one interface every method implements, and the retry logic they share."""
+"""The one interface every method implements, and the answering logic they share."""
 
 from __future__ import annotations
 
+import warnings
+from abc import ABC, abstractmethod
+
 import torch
 
+from .. import refine as refinement
 from ..config import TrainConfig
 from ..errors import InvalidInputError
 from ..scenarios import Scenario
@@ -12,18 +16,22 @@ from ..validation import check_count, check_device, check_poses
 __all__ = ["Sampler"]
 
 
-class Sampler:
+class Sampler(ABC):
     """A configuration sampler for one scenario.
 
-    Lifecycle: ``setup(scenario, config)`` builds it (weights from ``config.seed``);
-    ``fit(scenario, config)`` sets up if needed and trains with the shared loop
-    (:func:`robkinet.training.fit`); ``sample(targets, attempts)`` answers.
+    Lifecycle: ``setup(scenario, config)`` builds it (weights from ``config.seed``); the shared
+    loop :func:`robkinet.fit` trains it (``training_data``, ``train_epoch``, ``state_dict``);
+    ``sample(targets)`` answers one configuration per target, ``sample_many(targets, k)`` ``k``.
 
-    Subclasses implement :meth:`_build`, :meth:`propose` and, when trainable,
-    :meth:`train_epoch`, :meth:`state_dict` and :meth:`load_state_dict`.
+    Subclasses implement the abstract :meth:`_build` and :meth:`propose` and, when trainable,
+    override :meth:`train_epoch`, :meth:`state_dict` and :meth:`load_state_dict`; registering
+    the class in :data:`robkinet.methods.METHODS` makes it a method of every table, tuning
+    search, CLI verb and property test.
     """
 
     name: str = "sampler"
+    #: how tables, figures and reports name the method
+    label: str = "sampler"
     #: whether :meth:`train_epoch` does anything
     trainable: bool = True
     #: whether repeated :meth:`propose` calls give different answers (so retries help)
@@ -52,16 +60,7 @@ class Sampler:
         self._build()
         return self
 
-    def fit(self, scenario: Scenario, config: TrainConfig, **loop_options) -> list[dict]:
-        """Train on ``scenario`` with ``config``; returns the per-epoch history.
-
-        ``loop_options`` go to :func:`robkinet.training.fit` (``out_dir``, ``resume``,
-        ``progress``).
-        """
-        from ..training import fit
-
-        return fit(self, scenario, config, **loop_options)
-
+    @abstractmethod
     def _build(self) -> None:
         """Create networks and optimisers from ``self.scenario`` and ``self.config``."""
 
@@ -84,7 +83,7 @@ class Sampler:
         """Everything needed to resume training (weights, optimiser, schedule)."""
         return {}
 
-    def load_state_dict(self, state: dict) -> None:
+    def load_state_dict(self, state: dict) -> None:  # noqa: B027 - optional: nothing to load
         """Inverse of :meth:`state_dict`."""
 
     def model_state(self) -> dict:
@@ -92,9 +91,9 @@ class Sampler:
         return self.state_dict()
 
     # -- answering ---------------------------------------------------------------
+    @abstractmethod
     def propose(self, targets: torch.Tensor) -> torch.Tensor:
         """One configuration per target: ``targets (n, 4, 4)`` → ``(n, out_dim)`` (validated input)."""
-        raise NotImplementedError
 
     def propose_checked(self, targets: torch.Tensor, configs: torch.Tensor | None = None
                         ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -123,11 +122,7 @@ class Sampler:
         res = self.scenario.check(flat_c, flat_t)
         ok = res.ok.view(n, k)
         with torch.no_grad():  # the loss from the check's errors: no second pass of kinematics
-            try:
-                loss = self.scenario._loss_from_errors(flat_c, res.position_error,
-                                                       res.rotation_error)
-            except NotImplementedError:  # a scenario that defines only _loss
-                loss = self.scenario.loss(flat_c, flat_t)
+            loss = self.scenario.loss_from_errors(flat_c, res.position_error, res.rotation_error)
         score = torch.nan_to_num(loss.view(n, k).double(), nan=float("inf"))
         order = torch.where(ok, score, score + 1e6).argsort(dim=1, stable=True)
         return order, ok.gather(1, order)
@@ -139,42 +134,22 @@ class Sampler:
         A stochastic sampler re-proposes for the targets that fail the exact check, up to
         ``attempts`` proposals per target; a deterministic one answers once.
 
-        With ``n`` = K it returns K alternatives per target, best first:
-        ``(configs (n_targets, K, out_dim), ok (n_targets, K))`` — the heads of a multi-head
-        network (``heads`` >= K), or K independent proposals of a stochastic sampler.
-
         ``refine=True`` polishes every answer with a few Levenberg–Marquardt steps
         (:func:`robkinet.refine.refine`) before the check; a multi-head network's target whose
         refined answer still fails has its other heads refined in turn, best first, until one
-        passes (with ``n``: every head is refined).
-        """
-        from .. import refine as refinement
+        passes.
 
-        if self.scenario is None:
-            raise InvalidInputError(f"{self.name}: call setup() or fit() before sample()")
+        ``n`` is deprecated: ``sample(targets, n=K)`` is :meth:`sample_many` ``(targets, K)``.
+        """
+        if n is not None:
+            warnings.warn("sample(targets, n=K) is deprecated and will be removed in the next "
+                          "release; use sample_many(targets, K)", DeprecationWarning, stacklevel=2)
+            if int(attempts) != 1:
+                raise InvalidInputError(f"n: expected attempts = 1 with n, got attempts={attempts}")
+            return self.sample_many(targets, n, refine=refine)
         attempts = check_count(attempts, "attempts", minimum=1)
-        if n is not None and (check_count(n, "n") < 1 or int(attempts) != 1):
-            raise InvalidInputError(f"n: expected >= 1 with attempts = 1, got n={n}, "
-                                    f"attempts={attempts}")
-        targets = check_poses(targets)
-        if targets.dim() != 3:
-            raise InvalidInputError(f"targets: expected shape (n, 4, 4), got {tuple(targets.shape)}")
-        targets = targets.to(device=self.device, dtype=torch.get_default_dtype())
-        if not bool(torch.isfinite(targets).all()):  # finite in float64, not in float32
-            raise InvalidInputError(f"targets: values beyond the {targets.dtype} range the sampler "
-                                    f"works in (|x| > {torch.finfo(targets.dtype).max:.3g})")
+        targets = self._targets(targets)
         with torch.no_grad():
-            if n is not None:
-                cand = self.propose_many(targets, int(n))  # (n_targets, >= n, out_dim)
-                if refine:
-                    k = cand.shape[1]
-                    T_k = targets[:, None].expand(-1, k, 4, 4)
-                    ok0 = self.scenario.check(cand.reshape(-1, cand.shape[-1]),
-                                              T_k.reshape(-1, 4, 4)).ok.view(-1, k)
-                    cand, _ = refinement.refine_answers(self.scenario, cand, T_k, ok0)
-                order, ok = self.rank(cand, targets)
-                best = cand.gather(1, order[..., None].expand_as(cand))
-                return best[:, : int(n)], ok[:, : int(n)]
             configs, ok = self.propose_checked(targets)
             for _ in range(int(attempts) - 1 if self.stochastic else 0):
                 todo = (~ok).nonzero().flatten()
@@ -189,11 +164,44 @@ class Sampler:
                     self._refine_other_heads(targets, configs, ok)
         return configs, ok
 
+    def sample_many(self, targets, k: int, refine: bool = False
+                    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``k`` alternatives per target, best first: ``targets (n_targets, 4, 4)`` →
+        ``(configs (n_targets, k, out_dim), ok (n_targets, k) bool)`` — the heads of a multi-head
+        network (``heads`` >= ``k``), or ``k`` independent proposals of a stochastic sampler.
+        Passing answers come first, then by the scenario's loss. ``refine=True`` refines every
+        alternative before ranking."""
+        if check_count(k, "k") < 1:
+            raise InvalidInputError(f"k: expected >= 1, got {k}")
+        targets = self._targets(targets)
+        with torch.no_grad():
+            cand = self.propose_many(targets, int(k))  # (n_targets, >= k, out_dim)
+            if refine:
+                m = cand.shape[1]
+                T_k = targets[:, None].expand(-1, m, 4, 4)
+                ok0 = self.scenario.check(cand.reshape(-1, cand.shape[-1]),
+                                          T_k.reshape(-1, 4, 4)).ok.view(-1, m)
+                cand, _ = refinement.refine_answers(self.scenario, cand, T_k, ok0)
+            order, ok = self.rank(cand, targets)
+            best = cand.gather(1, order[..., None].expand_as(cand))
+        return best[:, : int(k)], ok[:, : int(k)]
+
+    def _targets(self, targets) -> torch.Tensor:
+        """Validated ``targets (n, 4, 4)`` in the sampler's dtype and device."""
+        if self.scenario is None:
+            raise InvalidInputError(f"{self.name}: call setup() or rk.fit() before sampling")
+        targets = check_poses(targets)
+        if targets.dim() != 3:
+            raise InvalidInputError(f"targets: expected shape (n, 4, 4), got {tuple(targets.shape)}")
+        targets = targets.to(device=self.device, dtype=torch.get_default_dtype())
+        if not bool(torch.isfinite(targets).all()):  # finite in float64, not in float32
+            raise InvalidInputError(f"targets: values beyond the {targets.dtype} range the sampler "
+                                    f"works in (|x| > {torch.finfo(targets.dtype).max:.3g})")
+        return targets
+
     def _refine_other_heads(self, targets, configs, ok) -> None:
         """In place: for targets whose refined answer fails, refine their other heads in rank
         order (the best-ranked one was refined already) and keep the first that passes."""
-        from .. import refine as refinement
-
         todo = (~ok).nonzero().flatten()
         if todo.numel() == 0:
             return

@@ -76,7 +76,7 @@ def make_env(scenario, targets: torch.Tensor, seed: int):
             a = torch.as_tensor(action, dtype=torch.float64)[None]
             q = action_to_config(self.scenario, a)
             # unchecked hook: targets validated at construction (features), q finite and in range
-            reward = -float(self.scenario._loss(q, self.targets[self._i : self._i + 1])[0])
+            reward = -float(self.scenario.loss_unchecked(q, self.targets[self._i : self._i + 1])[0])
             return self.features[self._i], reward, True, False, {}
 
     env = TargetReachEnv()
@@ -88,6 +88,7 @@ class DDPGSampler(Sampler):
     """The deep-RL baseline, through stable-baselines3's :class:`~stable_baselines3.DDPG`."""
 
     name = "ddpg"
+    label = "DDPG"
 
     def _build(self):
         if self.config.heads != 1:
@@ -121,7 +122,7 @@ class DDPGSampler(Sampler):
         idx = torch.randint(len(targets), (INITIAL_TRANSITIONS,), generator=g)
         T = targets[idx].double()
         a = torch.rand(INITIAL_TRANSITIONS, scn.out_dim, generator=g, dtype=torch.float64) * 2 - 1
-        r = -scn._loss(action_to_config(scn, a), T)  # validated targets, in-range actions
+        r = -scn.loss_unchecked(action_to_config(scn, a), T)  # validated targets, in-range actions
         obs = scn.features(T).float().numpy()
         buf = self.model.replay_buffer
         for i in range(INITIAL_TRANSITIONS):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from abc import abstractmethod
 
 import torch
 
@@ -67,9 +68,9 @@ class NetworkSampler(Sampler):
                                         + share * err.mean(dim=1))
         return self.reduce(err)
 
+    @abstractmethod
     def pair_errors(self, configs: torch.Tensor, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """Per-pair errors ``(b,)`` of ``configs (b, out_dim)`` on a minibatch ``batch``."""
-        raise NotImplementedError
 
     def reduce(self, err: torch.Tensor) -> torch.Tensor:
         """Per-target errors ``(b,)`` → the scalar training loss (default: the mean)."""

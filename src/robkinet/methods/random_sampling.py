@@ -13,6 +13,7 @@ class RandomSampling(Sampler):
     """Not trainable; ``sample(targets, attempts=300)`` redraws for every target that fails."""
 
     name = "rs"
+    label = "RS"
     trainable = False
     stochastic = True
 

@@ -29,11 +29,12 @@ class RobKiNet(NetworkSampler):
     """The kinematics-informed network: trained with no labels, only the scenario's loss."""
 
     name = "robkinet"
+    label = "RobKiNet"
 
     def pair_errors(self, configs, batch):
         # the unchecked hook: the targets were validated once per epoch (features), and the
         # network's answers are finite by construction; validating every step cost ~10 %
-        return self.scenario._loss(configs, batch["targets"])
+        return self.scenario.loss_unchecked(configs, batch["targets"])
 
     def reduce(self, err):
         return task_loss(err, self.config.loss, self.scenario.position_tolerance)

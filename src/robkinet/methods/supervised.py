@@ -14,6 +14,7 @@ class SupervisedANN(NetworkSampler):
     labels hold both and the regression averages them: the failure the paper describes."""
 
     name = "ann"
+    label = "ANN"
 
     def training_data(self, seed: int):
         targets, configs = self.scenario.sample_labelled(self.config.n_train, seed=seed)

@@ -4,16 +4,19 @@ from __future__ import annotations
 
 from ..errors import lookup
 from .ammr import AmmrDC, AmmrWBC
-from .base import CheckResult, Scenario
+from .base import HELD_OUT_SEED, ROT_WEIGHT, CheckResult, Scenario
 from .planar2 import Planar2
 from .reach import URDF_PREFIX, ReachScenario, urdf_scenario, urdf_spec
 from .workstation import Workstation
 
 __all__ = ["CheckResult", "Scenario", "Planar2", "AmmrDC", "AmmrWBC", "Workstation", "scenario",
-           "SCENARIO_NAMES", "ReachScenario", "urdf_spec"]
+           "SCENARIOS", "SCENARIO_NAMES", "ReachScenario", "urdf_spec", "HELD_OUT_SEED", "ROT_WEIGHT"]
 
-_SCENARIOS = {"planar2": Planar2, "ammr-dc": AmmrDC, "ammr-wbc": AmmrWBC}
-SCENARIO_NAMES = tuple(_SCENARIOS)
+#: name → class of every named scenario: the single source of scenario names (the CLI, the
+#: tables and the tests' parametrisation read it). A new scenario is its own file plus one line
+#: here; a URDF robot needs none (``"urdf:..."`` names, :func:`urdf_spec`).
+SCENARIOS = {"planar2": Planar2, "ammr-dc": AmmrDC, "ammr-wbc": AmmrWBC}
+SCENARIO_NAMES = tuple(SCENARIOS)
 
 
 def scenario(name: str) -> Scenario:
@@ -21,4 +24,4 @@ def scenario(name: str) -> Scenario:
     ``"urdf:PATH#END_LINK[#base=LINK][#mobile]"`` (:func:`urdf_spec`). Each call builds a new one."""
     if isinstance(name, str) and name.startswith(URDF_PREFIX):
         return urdf_scenario(name)
-    return lookup("scenario", _SCENARIOS, name)()
+    return lookup("scenario", SCENARIOS, name)()

@@ -1,5 +1,11 @@
 """The 9-DOF AMMR at the battery workstation: decoupled (``ammr-dc``) and whole-body
-(``ammr-wbc``) control (DESIGN §2).
+(``ammr-wbc``) control.
+
+The AMMR is a planar mobile base (yaw ψ, position x, y) carrying a UR10e 0.5 m above the floor
+(:func:`robkinet.robot` ``"ammr9"``); its targets are bolts on a battery pack
+(:class:`~robkinet.scenarios.Workstation`: 1.6 m × 1.0 m at the origin, bolts at 0.70–0.90 m,
+tool pointing down), and its base must stay outside the pack's footprint grown by 0.35 m and
+within 2.5 m of the pack's centre.
 
 Both share the bolt targets, the base rules and a target encoding; they differ in what the
 network outputs and how a configuration is checked:
@@ -22,6 +28,7 @@ way for ammr-dc); the exact check uses the true rule.
 from __future__ import annotations
 
 import math
+from abc import abstractmethod
 
 import torch
 
@@ -29,12 +36,11 @@ from ..errors import InvalidInputError
 from ..kinematics import invert, make_transform, pose_error, rot_x, rot_z
 from ..kinematics.ur_ik import ur_ik_clamped
 from ..robots import AMMR_BASE_LIMITS, robot
-from .base import CheckResult, Scenario
+from .base import ROT_WEIGHT, CheckResult, Scenario
 from .workstation import Workstation
 
-__all__ = ["AmmrScenario", "AmmrDC", "AmmrWBC", "ROT_WEIGHT"]
+__all__ = ["AmmrScenario", "AmmrDC", "AmmrWBC"]
 
-ROT_WEIGHT = 1e-3 / math.radians(1.0)  # metres per radian: 1° ≙ 1 mm
 BASE_SLACK = 0.01  # metres: the loss keeps the base this far inside the allowed region
 #: a base position straight out from the pack's long side: where learned samplers start
 HOME_BASE = (-math.pi / 2, 0.0, -1.3)
@@ -68,7 +74,7 @@ class AmmrScenario(Scenario):
         return h
 
     # targets ------------------------------------------------------------------
-    def _features(self, targets):
+    def features_unchecked(self, targets):
         ws = self.ws
         c = torch.tensor([*ws.pack_center, sum(ws.bolt_height) / 2], dtype=targets.dtype,
                          device=targets.device)
@@ -100,7 +106,7 @@ class AmmrScenario(Scenario):
         """
         T_local = invert(self.robot.mount_pose(base)) @ targets
         Q, _ = ur_ik_clamped(self.arm, T_local)
-        pos, rot = pose_error(self.arm._forward(Q), T_local.unsqueeze(-3))
+        pos, rot = pose_error(self.arm.forward_unchecked(Q), T_local.unsqueeze(-3))
         lo, hi = self.arm.limits_like(Q)
         inside = ((Q >= lo) & (Q <= hi)).all(-1)
         cost = pos + ROT_WEIGHT * rot
@@ -132,8 +138,14 @@ class AmmrScenario(Scenario):
             todo = todo[~good]
         return T, self._label(base, arm)
 
-    def _label(self, base, arm):
-        raise NotImplementedError
+    @abstractmethod
+    def _label(self, base: torch.Tensor, arm: torch.Tensor) -> torch.Tensor:
+        """The label ``(n, out_dim)`` of bases ``(n, 3)`` with arm branches ``(n, 6)``."""
+
+    def project(self, q):
+        """The base of ``q (n, 9)`` moved out of the keep-out zone and into the workcell
+        (:meth:`~robkinet.scenarios.Workstation.project_base`); yaw and arm unchanged."""
+        return torch.cat([q[..., :1], self.ws.project_base(q[..., 1:3]), q[..., 3:]], dim=-1)
 
 
 class AmmrDC(AmmrScenario):
@@ -148,15 +160,15 @@ class AmmrDC(AmmrScenario):
     def _label(self, base, arm):
         return base
 
-    def _task_error(self, configs, targets):
+    def task_error_unchecked(self, configs, targets):
         _, pos, rot, _ = self.best_branch(configs, targets)
         return pos, rot
 
-    def _loss_from_errors(self, configs, position_error, rotation_error):
+    def loss_from_errors(self, configs, position_error, rotation_error):
         return (position_error + ROT_WEIGHT * rotation_error
                 + self.ws.base_violation(configs[..., 1:3], BASE_SLACK))
 
-    def _check(self, configs, targets):
+    def check_unchecked(self, configs, targets):
         _, pos, rot, arm_inside = self.best_branch(configs, targets)
         lo, hi = self.limits_like(configs)
         in_limits = (((configs >= lo) & (configs <= hi)).all(-1) & arm_inside
@@ -165,8 +177,9 @@ class AmmrDC(AmmrScenario):
         return CheckResult(ok, pos, rot, in_limits, self.position_tolerance,
                            self.rotation_tolerance)
 
-    def arm_configuration(self, base: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+    def full_configuration(self, configs: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
         """The full 9-DOF configuration ``(n, 9)`` for bases ``(n, 3)``: base + best branch."""
+        base = configs
         q, _, _, _ = self.best_branch(base, targets)
         return torch.cat([base, q], -1)
 
@@ -187,15 +200,12 @@ class AmmrWBC(AmmrScenario):
     def _label(self, base, arm):
         return torch.cat([base, arm], -1)
 
-    def _task_error(self, configs, targets):
-        return pose_error(self.robot._forward(configs), targets)
-
-    def _loss_from_errors(self, configs, position_error, rotation_error):
+    def loss_from_errors(self, configs, position_error, rotation_error):
         return (position_error + ROT_WEIGHT * rotation_error
                 + self.ws.base_violation(configs[..., 1:3], BASE_SLACK) + self.limit_violation(configs))
 
-    def _check(self, configs, targets):
-        res = super()._check(configs, targets)
+    def check_unchecked(self, configs, targets):
+        res = super().check_unchecked(configs, targets)
         base_ok = self.ws.base_ok(configs[..., 1:3])
         return CheckResult(res.ok & base_ok, res.position_error, res.rotation_error,
                            res.in_limits & base_ok, res.position_tolerance,

@@ -6,15 +6,25 @@ so training, evaluation, metrics and plots never ask which scenario they hold.
 
 from __future__ import annotations
 
+import math
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from typing import final
 
 import torch
 
 from ..errors import InvalidInputError
-from ..kinematics import Chain
+from ..kinematics import Chain, pose_error
 from ..validation import check_count, check_device, check_float_dtype, check_poses, check_trailing
 
-__all__ = ["CheckResult", "Scenario"]
+__all__ = ["CheckResult", "Scenario", "ROT_WEIGHT", "HELD_OUT_SEED"]
+
+#: metres per radian in a pose loss: 1° of rotation error costs what 1 mm of position error costs,
+#: so the tolerance box of a 1 mm / 1° check is square
+ROT_WEIGHT = 1e-3 / math.radians(1.0)
+#: seed of the held-out test targets (``robkinet evaluate``, the tables' sampling accuracy, the
+#: benchmarks): never the seed of training or per-epoch evaluation targets
+HELD_OUT_SEED = 20_260_001
 
 
 @dataclass(frozen=True)
@@ -62,12 +72,25 @@ class CheckResult:
         return out
 
 
-class Scenario:
-    """Base class. Subclasses set the class attributes and implement the ``_`` methods.
+class Scenario(ABC):
+    """Base class of every scenario: robot, target sampler, output space, loss and exact check.
 
     Shapes: ``targets (n, 4, 4)`` world-frame poses; ``configs (n, out_dim)`` in the
     network's output space, whose limits are :attr:`lower`/:attr:`upper` and whose
     :attr:`periodic` entries span a full turn.
+
+    A subclass implements the abstract hooks — :meth:`_sample_labelled` (the task-level
+    distribution), :meth:`features_unchecked` (the network's input), :meth:`loss_from_errors`
+    (the one loss hook) and :meth:`target_from_values` (the CLI's target) — and may override
+    :meth:`task_error_unchecked` (default: the pose error of the robot's FK of ``configs``) and
+    :meth:`check_unchecked` (default: task errors within tolerance and ``configs`` in limits).
+    Optional capabilities, with defaults for a scenario whose outputs are the robot's joints:
+    :meth:`full_configuration` / :meth:`from_full_configuration` (a scenario answering part of
+    the configuration, e.g. the AMMR's base) and :meth:`project` (feasibility beyond the joint
+    limits, e.g. a keep-out zone), which refinement uses.
+
+    The ``*_unchecked`` methods are the fast path for callers that validated their input once
+    (the training loop, ranking, refinement); the plain names validate at the boundary.
     """
 
     name: str = "scenario"
@@ -106,7 +129,7 @@ class Scenario:
     @property
     def feature_dim(self) -> int:
         """Dimension of :meth:`features` (the network's input)."""
-        return int(self._features(torch.eye(4, dtype=torch.float64)[None]).shape[-1])
+        return int(self.features_unchecked(torch.eye(4, dtype=torch.float64)[None]).shape[-1])
 
     def homes(self, k: int) -> torch.Tensor:
         """``k`` start configurations ``(k, out_dim)`` for a ``k``-head network, spread over the
@@ -142,14 +165,15 @@ class Scenario:
         q = self.lower + (self.upper - self.lower) * u
         return q.to(dtype=like.dtype, device=like.device)
 
+    @abstractmethod
     def target_from_values(self, values: list[float]) -> torch.Tensor:
-        """A single target ``(1, 4, 4)`` from the CLI's ``--target`` numbers."""
-        raise NotImplementedError
+        """A single float64 target ``(1, 4, 4)`` from the CLI's ``--target`` numbers; raises
+        :class:`~robkinet.errors.InvalidInputError` for the wrong count or non-finite values."""
 
     # -- what methods use --------------------------------------------------------
     def features(self, targets: torch.Tensor) -> torch.Tensor:
         """``targets (..., 4, 4)`` → network input ``(..., feature_dim)``, roughly unit scale."""
-        return self._features(check_poses(targets))
+        return self.features_unchecked(check_poses(targets))
 
     def limits_like(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Output-space limits ``(out_dim,)`` each, in ``x``'s dtype and device."""
@@ -161,16 +185,24 @@ class Scenario:
         lo, hi = self.limits_like(configs)
         return (torch.relu(lo - configs) + torch.relu(configs - hi)).sum(-1)
 
+    @final
     def task_error(self, configs: torch.Tensor, targets: torch.Tensor
                    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Differentiable ``(position error (n,) m, rotation error (n,) rad)`` of
         ``configs (n, out_dim)`` against ``targets (n, 4, 4)`` (validated like :meth:`check`)."""
-        return self._task_error(*self._pairs(configs, targets))
+        return self.task_error_unchecked(*self._pairs(configs, targets))
 
+    @final
     def loss(self, configs: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
         """Differentiable per-pair training loss ``(n,)`` in task space (no labels) of
         ``configs (n, out_dim)`` against ``targets (n, 4, 4)`` (validated like :meth:`check`)."""
-        return self._loss(*self._pairs(configs, targets))
+        return self.loss_unchecked(*self._pairs(configs, targets))
+
+    @final
+    def loss_unchecked(self, configs: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+        """:meth:`loss` without validation (``configs (n, out_dim)`` finite, ``targets
+        (n, 4, 4)`` in their dtype and device): :meth:`loss_from_errors` of the task errors."""
+        return self.loss_from_errors(configs, *self.task_error_unchecked(configs, targets))
 
     def _pairs(self, configs, targets) -> tuple[torch.Tensor, torch.Tensor]:
         """Validated ``(configs (n, out_dim), targets (n, 4, 4))``, targets cast to configs'
@@ -184,6 +216,7 @@ class Scenario:
         return configs, targets.to(dtype=configs.dtype, device=configs.device)
 
     # -- the exact check -----------------------------------------------------
+    @final
     def check(self, configs, targets) -> CheckResult:
         """Exact check of ``configs (n, out_dim)`` against ``targets (n, 4, 4)``.
 
@@ -192,10 +225,13 @@ class Scenario:
         """
         configs, targets = self._pairs(configs, targets)
         with torch.no_grad():
-            return self._check(configs, targets)
+            return self.check_unchecked(configs, targets)
 
-    def _check(self, configs: torch.Tensor, targets: torch.Tensor) -> CheckResult:
-        pos, rot = self._task_error(configs, targets)
+    def check_unchecked(self, configs: torch.Tensor, targets: torch.Tensor) -> CheckResult:
+        """:meth:`check` without validation or ``no_grad``. It must report the errors
+        :meth:`task_error_unchecked` gives: ranking scores answers by :meth:`loss_from_errors`
+        of the check's errors instead of redoing the kinematics."""
+        pos, rot = self.task_error_unchecked(configs, targets)
         lo, hi = self.limits_like(configs)
         in_limits = ((configs >= lo) & (configs <= hi)).all(-1)
         ok = in_limits & (pos <= self.position_tolerance)
@@ -205,28 +241,50 @@ class Scenario:
                            self.rotation_tolerance)
 
     # -- subclass hooks (inputs already validated) -------------------------------
-    def _task_error(self, configs: torch.Tensor, targets: torch.Tensor
-                    ) -> tuple[torch.Tensor, torch.Tensor]:
-        raise NotImplementedError
+    def task_error_unchecked(self, configs: torch.Tensor, targets: torch.Tensor
+                             ) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`task_error` without validation; default: the pose error of the robot's FK of
+        ``configs`` (a scenario whose outputs are the robot's joints)."""
+        return pose_error(self.robot.forward_unchecked(configs), targets)
 
-    def _loss(self, configs: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
-        return self._loss_from_errors(configs, *self._task_error(configs, targets))
+    @abstractmethod
+    def loss_from_errors(self, configs: torch.Tensor, position_error: torch.Tensor,
+                         rotation_error: torch.Tensor) -> torch.Tensor:
+        """The per-pair loss ``(n,)`` from the task errors ``(n,)`` of ``configs (n, out_dim)``
+        (those :meth:`task_error_unchecked` and the check give) plus the scenario's penalties
+        on ``configs``: the one loss hook, differentiable."""
 
-    def _loss_from_errors(self, configs: torch.Tensor, position_error: torch.Tensor,
-                          rotation_error: torch.Tensor) -> torch.Tensor:
-        """The per-pair loss ``(n,)`` from the task errors of ``configs`` (the ones
-        :meth:`_task_error` and the check give) plus the scenario's penalties on ``configs``;
-        ranking answers reuses the check's errors through it instead of redoing kinematics, so
-        :meth:`_check` must report the errors :meth:`_task_error` gives. A scenario that defines
-        :meth:`_loss` instead leaves this unimplemented (ranking then calls :meth:`loss`)."""
-        raise NotImplementedError
-
+    @abstractmethod
     def _sample_labelled(self, n: int, generator: torch.Generator
                          ) -> tuple[torch.Tensor, torch.Tensor]:
-        raise NotImplementedError
+        """``n`` float64 CPU ``(targets (n, 4, 4), configs (n, out_dim))`` drawn with
+        ``generator``, each config reaching its target (called by :meth:`sample_labelled`)."""
 
-    def _features(self, targets: torch.Tensor) -> torch.Tensor:
-        raise NotImplementedError
+    @abstractmethod
+    def features_unchecked(self, targets: torch.Tensor) -> torch.Tensor:
+        """:meth:`features` without validation."""
+
+    # -- optional capabilities -----------------------------------------------------
+    def full_configuration(self, configs: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+        """``configs (n, out_dim)`` → the robot's whole configuration ``(n, robot.dof)`` that
+        answers ``targets (n, 4, 4)`` (unchecked). Default: ``configs`` themselves; a scenario
+        that answers part of the configuration (the AMMR's base) completes it here."""
+        if self.out_dim != self.robot.dof:
+            raise InvalidInputError(f"{self.name}: its outputs ({self.out_dim}) are not the robot's "
+                                    f"configuration ({self.robot.dof}) and it defines no "
+                                    "full_configuration()")
+        return configs
+
+    def from_full_configuration(self, q: torch.Tensor) -> torch.Tensor:
+        """Inverse of :meth:`full_configuration`: ``q (..., robot.dof)`` → ``(..., out_dim)``.
+        Default: the first ``out_dim`` values (a partial answer is a prefix of the robot's
+        joints, as the AMMR's base is)."""
+        return q[..., : self.out_dim]
+
+    def project(self, q: torch.Tensor) -> torch.Tensor:
+        """``q (n, robot.dof)`` moved into the scenario's constraints beyond the joint limits
+        (refinement clamps those itself), unchecked. Default: unchanged."""
+        return q
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(name={self.name!r}, outputs={self.output_names})"

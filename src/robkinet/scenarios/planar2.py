@@ -1,4 +1,4 @@
-"""Scenario ``planar2``: the 2-link planar arm reaching a point in its plane (DESIGN §2)."""
+"""Scenario ``planar2``: the 2-link planar arm (l1 = 0.30 m, l2 = 0.25 m) reaching a point in its plane."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import torch
 
 from ..errors import InvalidInputError
-from ..kinematics import make_transform, pose_error, rot_z
+from ..kinematics import make_transform, rot_z
 from ..robots import robot
 from .base import Scenario
 
@@ -50,9 +50,9 @@ class Planar2(Scenario):
     def _sample_labelled(self, n, generator):
         u = torch.rand(n, 2, generator=generator, dtype=torch.float64)
         q = self.lower + (self.upper - self.lower) * u
-        return self.robot._forward(q), q
+        return self.robot.forward_unchecked(q), q
 
-    def _features(self, targets):
+    def features_unchecked(self, targets):
         """``xy``: the position over the reach. ``polar``: that, plus the bearing (cos, sin),
         the distance over the reach and ``sqrt(1 − r/reach)`` — the outer workspace boundary is
         a singularity where the joint angles vary as that square root, so giving it to the
@@ -71,10 +71,7 @@ class Planar2(Scenario):
         edge = torch.sqrt(torch.relu(1.0 - r) + 1e-12)
         return torch.cat([p, bearing, r, edge], dim=-1)
 
-    def _task_error(self, configs, targets):
-        return pose_error(self.robot._forward(configs), targets)
-
-    def _loss_from_errors(self, configs, position_error, rotation_error):
+    def loss_from_errors(self, configs, position_error, rotation_error):
         return position_error + self.limit_violation(configs)
 
     def solutions(self, targets: torch.Tensor) -> torch.Tensor:

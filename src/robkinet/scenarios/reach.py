@@ -19,9 +19,8 @@ from pathlib import Path
 import torch
 
 from ..errors import InvalidInputError
-from ..kinematics import Chain, exp_so3, make_transform, pose_error
-from .ammr import ROT_WEIGHT
-from .base import Scenario
+from ..kinematics import Chain, exp_so3, make_transform
+from .base import ROT_WEIGHT, Scenario
 
 __all__ = ["ReachScenario", "urdf_spec", "urdf_scenario", "URDF_PREFIX"]
 
@@ -59,7 +58,7 @@ class ReachScenario(Scenario):
         g = torch.Generator().manual_seed(0)
         u = torch.rand(_REACH_SAMPLES, chain.dof, generator=g, dtype=torch.float64)
         with torch.no_grad():
-            p = chain._forward(lo + (hi - lo) * u)[..., :3, 3]
+            p = chain.forward_unchecked(lo + (hi - lo) * u)[..., :3, 3]
         #: largest distance of the end effector from the base origin over random configurations
         self.reach = float(torch.linalg.vector_norm(p, dim=-1).max().clamp_min(1e-3))
 
@@ -90,16 +89,13 @@ class ReachScenario(Scenario):
         u = torch.rand(n, self.out_dim, generator=generator, dtype=torch.float64)
         q = self.lower + (self.upper - self.lower) * u
         with torch.no_grad():
-            return self.robot._forward(q), q
+            return self.robot.forward_unchecked(q), q
 
-    def _features(self, targets):
+    def features_unchecked(self, targets):
         R = targets[..., :3, :3]
         return torch.cat([targets[..., :3, 3] / self.reach, R[..., :, 0], R[..., :, 2]], dim=-1)
 
-    def _task_error(self, configs, targets):
-        return pose_error(self.robot._forward(configs), targets)
-
-    def _loss_from_errors(self, configs, position_error, rotation_error):
+    def loss_from_errors(self, configs, position_error, rotation_error):
         return position_error + ROT_WEIGHT * rotation_error + self.limit_violation(configs)
 
     def target_from_values(self, values):

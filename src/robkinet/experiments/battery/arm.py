@@ -117,7 +117,7 @@ class ArmModel:
         base, T = base.expand(*batch, 3), T_world_bolt.expand(*batch, 4, 4)
         T_local = invert(self.robot.mount_pose(base)) @ T
         Q, _ = ur_ik_clamped(self.arm, T_local)
-        pos, rot = pose_error(self.arm._forward(Q), T_local.unsqueeze(-3))
+        pos, rot = pose_error(self.arm.forward_unchecked(Q), T_local.unsqueeze(-3))
         lo, hi = self.arm.limits_like(Q)
         reaches = (pos <= self.position_tolerance) & (rot <= self.rotation_tolerance)
         in_limits = ((Q >= lo) & (Q <= hi)).all(-1)

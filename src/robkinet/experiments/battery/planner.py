@@ -61,7 +61,7 @@ class BasePlanner:
         self.keep_out_margin = float(keep_out_margin)
         self.collision_margin = float(collision_margin)
         self.robust_radius = float(robust_radius)
-        self.heads = max(1, int(getattr(getattr(sampler, "config", None), "heads", 1) or 1))
+        self.heads = int(sampler.heads)
 
     # the sampler --------------------------------------------------------------------------------
     def network(self, pack: int, T_world_bolt: torch.Tensor
@@ -72,7 +72,7 @@ class BasePlanner:
         p = self.cell.packs[pack]
         local = p.local_pose(T_world_bolt)
         if self.heads > 1:
-            configs, _ = self.sampler.sample(local, n=self.heads)
+            configs, _ = self.sampler.sample_many(local, self.heads)
         else:
             configs, _ = self.sampler.sample(local)
             configs = configs[:, None]

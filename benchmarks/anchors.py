@@ -1,0 +1,401 @@
+"""Anchors: RobKiNet against the numerical IK a user would reach for, on the same targets, in
+the same run, every answer judged by the same check.
+
+Solvers (budgets are constants below and are printed in the header):
+
+* RobKiNet raw ``sampler.sample(T)`` and refined ``sampler.sample(T, refine=True)``, with the
+  shipped sampler (``rk.pretrained(NAME)``); one call per batch.
+* roboticstoolbox-python's C++ ``ETS.ik_LM`` (Chan's LM) and ``ETS.ik_NR`` (Newton-Raphson,
+  pseudo-inverse), one call per target, their own random restarts (Eigen's ``Random``, which
+  ``--seed`` does not reach), ``tol`` 5e-7 (the default 1e-6 admits errors of 1.41 mm).
+* Pinocchio CLIK: damped least squares on ``log6`` over Pinocchio's C++ FK and Jacobian, a
+  Python loop per target, random restarts (uniform within the limits, ``--seed``), clipped
+  into the limits after each step.
+* pytorch-kinematics' ``PseudoInverseIK`` (float32, batched, secondary row).
+
+Targets: ``scn.sample_targets(n, seed, dtype=float64)``, FK of uniform configurations within the
+limits. Success for every solver: ``scn.check(q.double(), T.double()).ok`` (1 mm, 1 deg, joint
+limits) after each anchor's answer is put in RobKiNet's joint order; before anything is timed,
+each anchor's FK of the same configurations must agree with RobKiNet's (1e-9 in float64, 1e-5
+for the float32 pytorch-kinematics chain) or the script stops.
+
+Timing: the targets are cut into batches of each ``--batches`` size; one untimed warm-up call
+on one target, then 3 timed passes over all targets. us/target = pass time / targets (min and
+median of the passes); success = share of answers that pass, over the 3 passes; solutions/s =
+success x targets / median pass time; "x ik_LM" = solutions/s over ik_LM's in the same block.
+
+Recipe (the extra installs roboticstoolbox-python, pin, pytorch-kinematics, example-robot-data):
+
+    pip install -e '.[bench]'
+    OMP_NUM_THREADS=2 python benchmarks/anchors.py --robot panda --targets 1000 \\
+        --batches 1,10,100,1000 --threads 1,2 --out results/anchors_panda.md
+
+Other example-robot-data arms are rows of :data:`ARMS` (``--robot ur5``); an arm without a
+shipped sampler gets the anchors' rows only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import statistics
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+import torch
+
+import robkinet as rk
+from robkinet.kinematics.urdf import EXAMPLE_PREFIX, example_urdf
+from robkinet.scenarios import HELD_OUT_SEED, urdf_spec
+
+
+@dataclass(frozen=True)
+class Arm:
+    urdf: str  #: path inside example-robot-data's robots/ folder
+    end_link: str
+    pretrained: str | None  #: robkinet's shipped sampler for it, or None
+
+
+ARMS = {
+    "panda": Arm("panda_description/urdf/panda.urdf", "panda_hand", "panda"),
+    "ur5": Arm("ur_description/urdf/ur5_robot.urdf", "tool0", None),
+    "ur10": Arm("ur_description/urdf/ur10_robot.urdf", "tool0", None),
+}
+
+#: roboticstoolbox's C++ solvers, one call per target
+LM = {"ilimit": 30, "slimit": 100, "tol": 5e-7, "joint_limits": True, "method": "chan", "k": 1.0}
+NR = {"ilimit": 30, "slimit": 100, "tol": 5e-7, "joint_limits": True, "pinv": True}
+#: Pinocchio CLIK: iterations per start, starts, stop at ||log6|| < eps, DLS damping (lambda^2)
+CLIK = {"iterations": 30, "starts": 100, "eps": 1e-6, "damping": 1e-6}
+#: pytorch-kinematics PseudoInverseIK
+PK = {"num_retries": 10, "max_iterations": 50, "pos_tolerance": 1e-3, "rot_tolerance": math.radians(1)}
+REPEATS = 3
+FK_TOL = {"float64": 1e-9, "float32": 1e-5}
+
+Solve = Callable[[torch.Tensor], torch.Tensor]  # targets (b, 4, 4) float64 -> q (b, dof)
+
+
+@dataclass(frozen=True)
+class Row:
+    threads: int
+    batch: int
+    solver: str
+    success: float
+    us_min: float
+    us_median: float
+    per_second: float
+
+
+# -- loading ------------------------------------------------------------------------------
+
+
+def load(arm: Arm):
+    """``(scenario, sampler or None)``; the shipped sampler must be for this arm's URDF."""
+    spec = urdf_spec(EXAMPLE_PREFIX + arm.urdf, arm.end_link)
+    if arm.pretrained is None:
+        return rk.scenario(spec), None
+    sampler = rk.pretrained(arm.pretrained)
+    if sampler.config.scenario != spec:
+        raise SystemExit(f"pretrained {arm.pretrained!r} is for {sampler.config.scenario!r}, "
+                         f"the table says {spec!r}")
+    return sampler.scenario, sampler
+
+
+def share_dir() -> Path:
+    """example-robot-data's package folder (its URDFs say ``package://example-robot-data/...``),
+    found the way robkinet.kinematics.urdf finds the package."""
+    dist = metadata.distribution("example-robot-data")
+    return Path(dist.locate_file("cmeel.prefix/share/example-robot-data"))
+
+
+def rtb_ets(path: Path, end_link: str):
+    """roboticstoolbox's ETS from the URDF's root to ``end_link``."""
+    import roboticstoolbox as rtb
+    from roboticstoolbox.models.URDF.URDFRobot import URDF_file
+    from xacrodoc import packages
+
+    packages.update_package_cache({"example-robot-data": str(share_dir())})
+    elinks, name, _ = URDF_file(path)
+    return rtb.Robot(elinks, name=name).ets(end=end_link)
+
+
+@dataclass
+class PinArm:
+    model: object
+    data: object
+    frame: int
+    index: np.ndarray  #: index[k] = Pinocchio's q index of robkinet's joint k
+
+
+def pin_arm(path: Path, end_link: str, joint_names) -> PinArm:
+    """Pinocchio's model of the URDF with every joint outside robkinet's chain locked."""
+    import pinocchio as pin
+
+    full = pin.buildModelFromUrdf(str(path))
+    lock = [j for j in range(1, full.njoints) if full.names[j] not in joint_names]
+    model = pin.buildReducedModel(full, lock, pin.neutral(full))
+    if model.nq != len(joint_names) or model.nv != model.nq:
+        raise SystemExit(f"Pinocchio: {model.nq} coordinates for {len(joint_names)} joints "
+                         "(a continuous joint?): not supported here")
+    index = np.array([model.joints[model.getJointId(n)].idx_q for n in joint_names])
+    return PinArm(model, model.createData(), model.getFrameId(end_link), index)
+
+
+def pk_chain(path: Path, end_link: str):
+    """pytorch-kinematics' own float32 serial chain (its parser's notes on skipped attributes muted)."""
+    import pytorch_kinematics as pk
+    from pytorch_kinematics.urdf_parser_py import xml_reflection
+
+    core = xml_reflection.core
+    saved, core.on_error = core.on_error, lambda message: None
+    try:
+        return pk.build_serial_chain_from_urdf(path.read_bytes(), end_link)
+    finally:
+        core.on_error = saved
+
+
+# -- FK agreement ---------------------------------------------------------------------------
+
+
+def check_fk(scn, fks: dict[str, tuple[Callable, str]], seed: int) -> dict[str, float]:
+    """Max |T_anchor - T_robkinet| per anchor on the same 100 configurations (robkinet's joint
+    order); stops the script when one exceeds its tolerance."""
+    q = scn.sample_configs(100, torch.Generator().manual_seed(seed), torch.zeros(1, dtype=torch.float64))
+    ref = scn.robot.forward(q)
+    out = {}
+    for name, (fk, dtype) in fks.items():
+        err = float((fk(q).double() - ref).abs().max())
+        if not err <= FK_TOL[dtype]:
+            raise SystemExit(f"{name}: FK differs from robkinet's by {err:.3g} (> {FK_TOL[dtype]:g}) on "
+                             f"the same configurations: joint order, frames or end link do not match")
+        out[name] = err
+    return out
+
+
+def rtb_fk(ets):
+    return lambda q: torch.from_numpy(np.stack([ets.fkine(x).A for x in q.numpy()]))
+
+
+def pin_fk(arm: PinArm):
+    import pinocchio as pin
+
+    def fk(q):
+        out = []
+        for x in q.numpy():
+            qp = np.empty(arm.model.nq)
+            qp[arm.index] = x
+            pin.framesForwardKinematics(arm.model, arm.data, qp)
+            out.append(arm.data.oMf[arm.frame].homogeneous.copy())
+        return torch.from_numpy(np.stack(out))
+
+    return fk
+
+
+def pk_fk(chain):
+    return lambda q: chain.forward_kinematics(q.float()).get_matrix()
+
+
+# -- solvers: targets (b, 4, 4) float64 -> q (b, dof) in robkinet's order ---------------------
+
+
+def per_target(fn: Callable[[np.ndarray], np.ndarray]) -> Solve:
+    """A batch solver from a one-target one: one call per target."""
+    return lambda T: torch.from_numpy(np.stack([fn(t) for t in T.numpy()]))
+
+
+def clik(arm: PinArm, rng: np.random.Generator, iterations: int, starts: int, eps: float,
+         damping: float) -> Callable[[np.ndarray], np.ndarray]:
+    """Damped least squares on the frame's log6 error (Pinocchio's CLIK example, full steps),
+    clipped into the limits; a new uniform start after ``iterations``, at most ``starts``."""
+    import pinocchio as pin
+
+    model, data, fid = arm.model, arm.data, arm.frame
+    lo, hi = model.lowerPositionLimit, model.upperPositionLimit
+    damp = damping * np.eye(6)
+
+    def solve(T: np.ndarray) -> np.ndarray:
+        goal = pin.SE3(T)
+        for _ in range(starts):
+            q = lo + (hi - lo) * rng.random(model.nq)
+            for _ in range(iterations):
+                pin.computeJointJacobians(model, data, q)  # FK included
+                gap = pin.updateFramePlacement(model, data, fid).actInv(goal)
+                err = pin.log6(gap).vector
+                if err @ err < eps * eps:
+                    return q[arm.index]
+                J = pin.Jlog6(gap.inverse()) @ pin.getFrameJacobian(model, data, fid, pin.LOCAL)
+                q = np.clip(pin.integrate(model, q, J.T @ np.linalg.solve(J @ J.T + damp, err)), lo, hi)
+        return q[arm.index]
+
+    return solve
+
+
+def pk_solver(chain) -> Solve:
+    """PseudoInverseIK, batched; per target its first converged retry, else its least-error one."""
+    import pytorch_kinematics as pk
+
+    lo, hi = (torch.tensor(v, dtype=chain.dtype) for v in chain.get_joint_limits())
+    ik = pk.PseudoInverseIK(chain, joint_limits=torch.stack([lo, hi], dim=1), **PK)
+
+    def solve(T):
+        sol = ik.solve(pk.Transform3d(matrix=T.to(chain.dtype)))
+        score = torch.where(sol.converged, torch.zeros_like(sol.err_pos), 1 + sol.err_pos + sol.err_rot)
+        return sol.solutions[torch.arange(len(T)), score.argmin(dim=1)]
+
+    return solve
+
+
+def solvers(scn, sampler, arm: Arm, seed: int) -> tuple[dict[str, Solve], dict[str, float]]:
+    """Every solver by its row name, after the FK agreement check (whose errors come back too)."""
+    path = example_urdf(arm.urdf)
+    ets = rtb_ets(path, arm.end_link)
+    pa = pin_arm(path, arm.end_link, scn.robot.joint_names)
+    chain = pk_chain(path, arm.end_link)
+    if tuple(chain.get_joint_parameter_names()) != tuple(scn.robot.joint_names):
+        raise SystemExit(f"pytorch-kinematics joints {chain.get_joint_parameter_names()} are not "
+                         f"robkinet's {scn.robot.joint_names}")
+    fk_err = check_fk(scn, {"roboticstoolbox": (rtb_fk(ets), "float64"),
+                            "pinocchio": (pin_fk(pa), "float64"),
+                            "pytorch-kinematics": (pk_fk(chain), "float32")}, seed)
+    out = {}
+    if sampler is not None:
+        out["robkinet raw"] = lambda T: sampler.sample(T)[0]
+        out["robkinet refined"] = lambda T: sampler.sample(T, refine=True)[0]
+    out["rtb ik_LM (C++)"] = per_target(lambda t: ets.ik_LM(t, **LM).q)
+    out["rtb ik_NR (C++)"] = per_target(lambda t: ets.ik_NR(t, **NR).q)
+    out["pinocchio CLIK"] = per_target(clik(pa, np.random.default_rng(seed), **CLIK))
+    out["pytorch-kinematics PseudoInverseIK"] = pk_solver(chain)
+    return out, fk_err
+
+
+# -- measuring ------------------------------------------------------------------------------
+
+
+def measure(name: str, solve: Solve, scn, T: torch.Tensor, batch: int, threads: int) -> Row:
+    chunks = T.split(batch)
+    solve(chunks[0][:1])  # warm-up
+    times, ok = [], []
+    for _ in range(REPEATS):
+        t0 = time.perf_counter()
+        q = torch.cat([solve(c) for c in chunks])
+        times.append(time.perf_counter() - t0)
+        ok.append(scn.check(q.double(), T.double()).ok)
+    n = len(T)
+    success = float(torch.cat(ok).double().mean())
+    median = statistics.median(times)
+    return Row(threads, batch, name, success, 1e6 * min(times) / n, 1e6 * median / n,
+               success * n / median)
+
+
+def run(scn, table: dict[str, Solve], T, batches, threads_list, seed: int) -> list[Row]:
+    rows = []
+    for threads in threads_list:
+        torch.set_num_threads(threads)
+        for batch in batches:
+            for name, solve in table.items():
+                torch.manual_seed(seed)  # PseudoInverseIK's random starts
+                rows.append(measure(name, solve, scn, T, batch, threads))
+                r = rows[-1]
+                print(f"  [{threads} thr, batch {batch}] {name}: {100 * r.success:.1f} %, "
+                      f"{r.us_median:.1f} us/target", file=sys.stderr, flush=True)
+    return rows
+
+
+# -- report ---------------------------------------------------------------------------------
+
+
+def header(args, arm: Arm, scn, fk_err: dict[str, float], n: int) -> list[str]:
+    import pinocchio
+    import pytorch_kinematics
+    import roboticstoolbox
+
+    def v(mod):
+        return getattr(mod, "__version__", "?")
+
+    fk = ", ".join(f"{k} {e:.1e}" for k, e in fk_err.items())
+    clik_ = CLIK
+    return [
+        f"# Anchors: {args.robot} ({arm.urdf}, end link {arm.end_link}, {scn.robot.dof} joints)",
+        "",
+        f"- targets: {n}, `scn.sample_targets(n, seed={args.seed}, dtype=float64)` (FK of uniform "
+        "configurations within the limits); batches " + ", ".join(map(str, args.batches))
+        + "; torch threads " + ", ".join(map(str, args.threads)),
+        "- success: `scn.check(q.double(), T.double()).ok` for every solver: 1 mm, 1 deg, joint "
+        f"limits (float64); FK agreement with robkinet before timing (max abs): {fk}",
+        f"- robkinet: shipped sampler {arm.pretrained!r}, raw `sample(T)` and `sample(T, refine=True)`"
+        if arm.pretrained else "- robkinet: no shipped sampler for this arm (anchors only)",
+        f"- rtb ik_LM: {LM}; ik_NR: {NR} (C++, one call per target, restarts by Eigen's Random)",
+        f"- pinocchio CLIK: DLS on log6, full steps, damping {clik_['damping']:g}, clipped into the "
+        f"limits, <= {clik_['iterations']} iterations x <= {clik_['starts']} uniform starts, stop at "
+        f"||log6|| < {clik_['eps']:g}; one call per target",
+        f"- pytorch-kinematics PseudoInverseIK: float32 chain, batched, retries "
+        f"{PK['num_retries']}, <= {PK['max_iterations']} iterations, its tolerances 1 mm / 1 deg",
+        f"- timing: {REPEATS} passes over all targets after one warm-up call; us/target min / "
+        "median of the passes; success over the passes; solutions/s = success x targets / median "
+        "pass; x ik_LM = solutions/s over ik_LM's in the same block",
+        f"- versions: torch {torch.__version__}, robkinet {rk.__version__}, roboticstoolbox "
+        f"{v(roboticstoolbox)}, pinocchio {v(pinocchio)}, pytorch-kinematics "
+        f"{metadata.version('pytorch-kinematics')}, example-robot-data "
+        f"{metadata.version('example-robot-data')} ({v(pytorch_kinematics) and ''}numpy {np.__version__})",
+        "",
+    ]
+
+
+def table(rows: list[Row]) -> list[str]:
+    lm = {(r.threads, r.batch): r.per_second for r in rows if r.solver.startswith("rtb ik_LM")}
+    out = ["| threads | batch | solver | success % | us/target min | us/target median | solutions/s "
+           "| x ik_LM |", "|---:|---:|---|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        base = lm.get((r.threads, r.batch))
+        ratio = f"{r.per_second / base:.2f}" if base else "n/a"
+        out.append(f"| {r.threads} | {r.batch} | {r.solver} | {100 * r.success:.1f} | {r.us_min:.1f} "
+                   f"| {r.us_median:.1f} | {r.per_second:,.0f} | {ratio} |")
+    ref = [(r.threads, r.batch, r.per_second / lm[r.threads, r.batch]) for r in rows
+           if r.solver == "robkinet refined" and lm.get((r.threads, r.batch))]
+    if ref:
+        out += ["", "robkinet refined / ik_LM solutions/s: "
+                + "; ".join(f"{t} thr batch {b}: {x:.1f}x" for t, b, x in ref)]
+    return out
+
+
+def ints(text: str) -> list[int]:
+    return [int(x) for x in text.split(",") if x.strip()]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--robot", default="panda", choices=sorted(ARMS))
+    ap.add_argument("--targets", type=int, default=1000)
+    ap.add_argument("--batches", type=ints, default=[1, 10, 100, 1000], help="e.g. 1,10,100,1000")
+    ap.add_argument("--threads", type=ints, default=[1, 2], help="torch threads, e.g. 1,2")
+    ap.add_argument("--seed", type=int, default=HELD_OUT_SEED, help="targets and CLIK starts")
+    ap.add_argument("--out", type=Path, default=None, help="also write the report here")
+    args = ap.parse_args()
+    arm = ARMS[args.robot]
+    scn, sampler = load(arm)
+    T = scn.sample_targets(args.targets, seed=args.seed, dtype=torch.float64)
+    too_big = [b for b in args.batches if b > len(T)]
+    if too_big:
+        print(f"skipping batch sizes {too_big}: larger than --targets {len(T)}", file=sys.stderr)
+        args.batches = [b for b in args.batches if b <= len(T)]
+    table_, fk_err = solvers(scn, sampler, arm, args.seed)
+    rows = run(scn, table_, T, args.batches, args.threads, args.seed)
+    text = "\n".join(header(args, arm, scn, fk_err, len(T)) + table(rows)) + "\n"
+    print(text)
+    if args.out:
+        args.out.write_text(text)
+
+
+if __name__ == "__main__":
+    main()
+    # roboticstoolbox 1.5's ETS objects report "nanobind: leaked instances" at interpreter
+    # teardown (ETS.ets(end=...) on an example-robot-data URDF); the report is out, skip it
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
