@@ -3,14 +3,28 @@ import torch
 
 import robkinet as rk
 from robkinet.kinematics.transforms import vee_so3
+from robkinet.methods import METHOD_NAMES
+from robkinet.robots import ROBOT_NAMES
+from robkinet.scenarios import SCENARIO_NAMES, urdf_spec
 
-ROBOTS = ["planar2", "ur10e", "ammr9"]
+#: a URDF robot beside the registered ones, so URDF chains and scenarios get every property test
+PANDA_URDF = ("example-robot-data:panda_description/urdf/panda.urdf", "panda_hand")
+URDF_ROBOT = "urdf:panda"
+#: every robot and scenario the tests run their properties over: the registries plus one URDF
+ROBOTS = [*ROBOT_NAMES, URDF_ROBOT]
+SCENARIOS = [*SCENARIO_NAMES, urdf_spec(*PANDA_URDF)]
+METHODS = list(METHOD_NAMES)
 BATCH_SHAPES = [(), (1,), (3, 5)]
+
+
+def make_robot(name: str):
+    """A robot of :data:`ROBOTS` by name (the URDF one through ``robot_from_urdf``)."""
+    return rk.robot_from_urdf(*PANDA_URDF) if name == URDF_ROBOT else rk.robot(name)
 
 
 @pytest.fixture(params=ROBOTS)
 def any_robot(request):
-    return rk.robot(request.param)
+    return make_robot(request.param)
 
 
 def random_q(robot, shape, dtype=torch.float64, seed=0):

@@ -7,7 +7,7 @@ import robkinet as rk
 from robkinet.kinematics import DHChain, compose, mount_offset
 from robkinet.robots import UR10E_DH
 
-from .conftest import BATCH_SHAPES, ROBOTS, fd_geometric_jacobian, random_q
+from .conftest import BATCH_SHAPES, ROBOTS, fd_geometric_jacobian, make_robot, random_q
 
 
 def test_planar2_closed_form():
@@ -83,7 +83,7 @@ def test_modified_dh_equals_standard_with_shifted_columns():
 
 @pytest.mark.parametrize("name", [*ROBOTS, "ur10e-modified-dh"])
 def test_closed_form_jacobians_match_finite_differences(name):
-    chain = rk.robot(name) if name in ROBOTS else None
+    chain = make_robot(name) if name in ROBOTS else None
     if chain is None:  # the modified-DH branch, on the UR10e table shifted as above
         chain = DHChain(a=[0.0, *UR10E_DH["a"][:5]], d=UR10E_DH["d"],
                         alpha=[0.0, *UR10E_DH["alpha"][:5]], lower=UR10E_DH["lower"],
@@ -132,7 +132,7 @@ def test_batch_shapes_and_dtypes(any_robot, shape, dtype):
 
 @pytest.mark.parametrize("name", ROBOTS)
 def test_forward_gradcheck(name):
-    robot = rk.robot(name)
+    robot = make_robot(name)
     q = random_q(robot, (3,), seed=6).requires_grad_()
     assert torch.autograd.gradcheck(robot.forward, (q,))
 

@@ -12,8 +12,13 @@ from hypothesis.extra import numpy as hnp
 import robkinet as rk
 from robkinet.kinematics import compose, invert, pose_error
 from robkinet.kinematics.ur_ik import ur_ik
+from robkinet.methods import METHOD_NAMES
 
-ROBOTS = {name: rk.robot(name) for name in ("planar2", "ur10e", "ammr9")}
+from .conftest import ROBOTS as ROBOT_NAMES
+from .conftest import SCENARIOS as SCENARIO_NAMES
+from .conftest import make_robot
+
+ROBOTS = {name: make_robot(name) for name in ROBOT_NAMES}
 shapes = st.lists(st.integers(0, 3), min_size=0, max_size=3).map(tuple)
 FAST = settings(max_examples=25, deadline=None)
 
@@ -82,7 +87,7 @@ def test_fk_of_ik_is_the_identity_where_reachable(seed):
 
 
 @FAST
-@given(n=st.integers(0, 4), name=st.sampled_from(["planar2", "ammr-dc", "ammr-wbc"]))
+@given(n=st.integers(0, 4), name=st.sampled_from(SCENARIO_NAMES))
 def test_check_handles_empty_and_small_batches(n, name):
     scn = rk.scenario(name)
     T = scn.sample_targets(n, seed=n)
@@ -91,10 +96,11 @@ def test_check_handles_empty_and_small_batches(n, name):
 
 
 @FAST
-@given(bad=st.sampled_from([math.nan, math.inf]), name=st.sampled_from(["planar2", "ammr-dc"]))
-def test_samplers_refuse_non_finite_targets(bad, name):
-    scn = rk.scenario(name)
-    s = rk.make_sampler("rs").setup(scn, rk.TrainConfig(scenario=name))
+@given(bad=st.sampled_from([math.nan, math.inf]), name=st.sampled_from(SCENARIO_NAMES),
+       method=st.sampled_from(METHOD_NAMES))
+def test_samplers_refuse_non_finite_targets(bad, name, method):
+    scn = SCENARIOS[name]
+    s = SETUP[method, name]
     T = scn.sample_targets(3, seed=0)
     T[1, 0, 3] = bad
     with pytest.raises(rk.InvalidInputError, match="targets: contains NaN or inf"):
@@ -106,7 +112,11 @@ def test_samplers_refuse_non_finite_targets(bad, name):
 # converted; bool, float16, bfloat16, complex refused), NaN/±inf, huge finite values, wrong and
 # zero-sized shapes, non-rigid "poses", non-array objects.
 
-SCENARIOS = {name: rk.scenario(name) for name in ("planar2", "ammr-dc", "ammr-wbc")}
+SCENARIOS = {name: rk.scenario(name) for name in SCENARIO_NAMES}
+#: every registered method set up (untrained) on every scenario
+SETUP = {(m, name): rk.make_sampler(m).setup(scn, rk.TrainConfig(scenario=name, method=m,
+                                                                 hidden=(8,)))
+         for m in METHOD_NAMES for name, scn in SCENARIOS.items()}
 SAMPLERS = {"pretrained planar2": rk.pretrained("planar2"),
             "rs ammr-dc": rk.make_sampler("rs").setup(SCENARIOS["ammr-dc"],
                                                       rk.TrainConfig(scenario="ammr-dc"))}

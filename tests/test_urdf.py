@@ -65,7 +65,7 @@ def test_urdf_chain_batch_shapes_dtypes_and_gradients():
 def test_product_form_fk_equals_pytorch_kinematics(rel, end, base):
     chain = rk.robot_from_urdf(example_urdf(rel), end, base)
     q = random_q(chain, (50,), seed=7)
-    pk_chain = chain._pk_chain
+    pk_chain = chain.pk_chain
     ref = pk_chain.forward_kinematics_tensor(q)[int(pk_chain.get_frame_indices(end)[0])]
     assert float((chain.forward_unchecked(q) - ref).abs().max()) < 1e-12
     J_pk = pk_chain.jacobian_tensor(q)

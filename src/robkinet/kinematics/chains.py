@@ -239,9 +239,10 @@ class MobileBaseArm(Chain):
 
     def __init__(self, arm: Chain, T_base_mount: torch.Tensor, base_lower, base_upper,
                  name: str = "mobile"):
+        arm_lo, arm_hi = arm.joint_limits
         super().__init__(
-            list(base_lower) + arm._lo.tolist(),
-            list(base_upper) + arm._hi.tolist(),
+            list(base_lower) + arm_lo.tolist(),
+            list(base_upper) + arm_hi.tolist(),
             ["psi", "x", "y", *arm.joint_names],
         )
         if len(base_lower) != 3:

@@ -69,7 +69,8 @@ class UrdfChain(Chain):
         lo = [v if v is not None and math.isfinite(v) else -math.pi for v in lo]
         hi = [v if v is not None and math.isfinite(v) else math.pi for v in hi]
         super().__init__(lo, hi, serial.get_joint_parameter_names())
-        self._pk_chain = serial
+        #: the serial chain as pytorch-kinematics parsed it (its own FK and IK solvers run on it)
+        self.pk_chain = serial
         self._offsets, self._axes, self._tail = _product_form(serial)
         self._revolute = tuple(j.joint_type == "revolute" for j in serial.get_joints())
         self.path, self.end_link, self.base_link = str(path), end_link, base_link

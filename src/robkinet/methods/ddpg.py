@@ -65,19 +65,21 @@ def make_env(scenario, targets: torch.Tensor, seed: int):
             self.observation_space = gym.spaces.Box(-np.inf, np.inf, (self.features.shape[1],),
                                                     np.float32)
             self.action_space = gym.spaces.Box(-1.0, 1.0, (scenario.out_dim,), np.float32)
-            self._i = 0
+            #: index of the target the current episode shows
+            self.shown = 0
 
         def reset(self, *, seed=None, options=None):
             super().reset(seed=seed)
-            self._i = int(self.np_random.integers(len(self.targets)))
-            return self.features[self._i], {}
+            self.shown = int(self.np_random.integers(len(self.targets)))
+            return self.features[self.shown], {}
 
         def step(self, action):
             a = torch.as_tensor(action, dtype=torch.float64)[None]
             q = action_to_config(self.scenario, a)
             # unchecked hook: targets validated at construction (features), q finite and in range
-            reward = -float(self.scenario.loss_unchecked(q, self.targets[self._i : self._i + 1])[0])
-            return self.features[self._i], reward, True, False, {}
+            T = self.targets[self.shown : self.shown + 1]
+            reward = -float(self.scenario.loss_unchecked(q, T)[0])
+            return self.features[self.shown], reward, True, False, {}
 
     env = TargetReachEnv()
     env.reset(seed=seed)
@@ -220,7 +222,7 @@ def _rollout_state(m) -> dict:
     env = m.env.envs[0].unwrapped
     return {"numpy": {"keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos),
                       "has_gauss": int(has_gauss), "cached_gaussian": float(cached)},
-            "env": json.dumps(env.np_random.bit_generator.state), "env_i": int(env._i),
+            "env": json.dumps(env.np_random.bit_generator.state), "env_i": int(env.shown),
             "last_obs": None if m._last_obs is None else torch.from_numpy(np.array(m._last_obs)),
             "n_updates": int(m._n_updates), "episode_num": int(m._episode_num)}
 
@@ -231,7 +233,7 @@ def _load_rollout_state(m, st: dict) -> None:
                          r["has_gauss"], r["cached_gaussian"]))
     env = m.env.envs[0].unwrapped
     env.np_random.bit_generator.state = json.loads(st["env"])
-    env._i = st["env_i"]
+    env.shown = st["env_i"]
     if st["last_obs"] is not None and hasattr(m.env.envs[0], "needs_reset"):
         m.env.envs[0].needs_reset = False  # the Monitor wrapper: its episode is under way
     m._last_obs = None if st["last_obs"] is None else st["last_obs"].numpy()
