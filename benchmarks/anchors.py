@@ -311,15 +311,9 @@ def run(scn, table: dict[str, Solve], T, batches, threads_list, seed: int) -> li
 
 
 def header(args, arm: Arm, scn, fk_err: dict[str, float], n: int) -> list[str]:
-    import pinocchio
-    import pytorch_kinematics
-    import roboticstoolbox
-
-    def v(mod):
-        return getattr(mod, "__version__", "?")
-
     fk = ", ".join(f"{k} {e:.1e}" for k, e in fk_err.items())
-    clik_ = CLIK
+    versions = ", ".join(f"{p} {metadata.version(p)}" for p in (
+        "torch", "numpy", "roboticstoolbox-python", "pin", "pytorch-kinematics", "example-robot-data"))
     return [
         f"# Anchors: {args.robot} ({arm.urdf}, end link {arm.end_link}, {scn.robot.dof} joints)",
         "",
@@ -331,18 +325,15 @@ def header(args, arm: Arm, scn, fk_err: dict[str, float], n: int) -> list[str]:
         f"- robkinet: shipped sampler {arm.pretrained!r}, raw `sample(T)` and `sample(T, refine=True)`"
         if arm.pretrained else "- robkinet: no shipped sampler for this arm (anchors only)",
         f"- rtb ik_LM: {LM}; ik_NR: {NR} (C++, one call per target, restarts by Eigen's Random)",
-        f"- pinocchio CLIK: DLS on log6, full steps, damping {clik_['damping']:g}, clipped into the "
-        f"limits, <= {clik_['iterations']} iterations x <= {clik_['starts']} uniform starts, stop at "
-        f"||log6|| < {clik_['eps']:g}; one call per target",
+        f"- pinocchio CLIK: DLS on log6, full steps, damping {CLIK['damping']:g}, clipped into the "
+        f"limits, <= {CLIK['iterations']} iterations x <= {CLIK['starts']} uniform starts, stop at "
+        f"||log6|| < {CLIK['eps']:g}; one call per target",
         f"- pytorch-kinematics PseudoInverseIK: float32 chain, batched, retries "
         f"{PK['num_retries']}, <= {PK['max_iterations']} iterations, its tolerances 1 mm / 1 deg",
         f"- timing: {REPEATS} passes over all targets after one warm-up call; us/target min / "
         "median of the passes; success over the passes; solutions/s = success x targets / median "
         "pass; x ik_LM = solutions/s over ik_LM's in the same block",
-        f"- versions: torch {torch.__version__}, robkinet {rk.__version__}, roboticstoolbox "
-        f"{v(roboticstoolbox)}, pinocchio {v(pinocchio)}, pytorch-kinematics "
-        f"{metadata.version('pytorch-kinematics')}, example-robot-data "
-        f"{metadata.version('example-robot-data')} ({v(pytorch_kinematics) and ''}numpy {np.__version__})",
+        f"- versions: {versions}, robkinet {rk.__version__}",
         "",
     ]
 
@@ -353,14 +344,14 @@ def table(rows: list[Row]) -> list[str]:
            "| x ik_LM |", "|---:|---:|---|---:|---:|---:|---:|---:|"]
     for r in rows:
         base = lm.get((r.threads, r.batch))
-        ratio = f"{r.per_second / base:.2f}" if base else "n/a"
+        ratio = f"{r.per_second / base:.3g}" if base else "n/a"
         out.append(f"| {r.threads} | {r.batch} | {r.solver} | {100 * r.success:.1f} | {r.us_min:.1f} "
                    f"| {r.us_median:.1f} | {r.per_second:,.0f} | {ratio} |")
     ref = [(r.threads, r.batch, r.per_second / lm[r.threads, r.batch]) for r in rows
            if r.solver == "robkinet refined" and lm.get((r.threads, r.batch))]
     if ref:
         out += ["", "robkinet refined / ik_LM solutions/s: "
-                + "; ".join(f"{t} thr batch {b}: {x:.1f}x" for t, b, x in ref)]
+                + "; ".join(f"{t} thr batch {b}: {x:.3g}x" for t, b, x in ref)]
     return out
 
 

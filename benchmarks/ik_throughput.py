@@ -155,7 +155,7 @@ def main() -> None:
         sampler = load_run(run)
         scn = sampler.scenario
         # pytorch-kinematics' own chain of the same file (as parsed for robkinet), in float32
-        chain32 = copy.deepcopy(scn.robot._pk_chain).to(dtype=torch.float32)
+        chain32 = copy.deepcopy(scn.robot.pk_chain).to(dtype=torch.float32)
         T = scn.sample_targets(args.targets, seed=HELD_OUT_SEED)
         block(f"Panda ({run}, {sampler.heads} head(s))", scn, sampler, chain32, T, args,
               position_only=False)

@@ -1,3 +1,3 @@
-"""The package version (one place: pyproject.toml reads the same number)."""
+"""The package version (the one place: pyproject.toml reads it from here)."""
 
 __version__ = "0.1.0"

@@ -14,6 +14,9 @@ from pathlib import Path
 
 from .config import TrainConfig, load_config
 from .errors import RobkinetError
+from .experiments.budgets import BUDGETS
+from .methods import TRAINABLE
+from .pretrained import PRETRAINED_NAMES
 from .scenarios import HELD_OUT_SEED
 
 __all__ = ["main", "build_parser"]
@@ -195,7 +198,17 @@ def build_parser() -> argparse.ArgumentParser:
         "Kinematics-informed neural networks (RobKiNet) that sample robot configurations "
         "inside the continuous feasible set."))
     sub = p.add_subparsers(dest="verb", required=True, metavar="VERB")
+    _add_train(sub)
+    _add_evaluate(sub)
+    _add_sample(sub)
+    _add_reproduce(sub)
+    _add_tune(sub)
+    _add_demo(sub)
+    _add_export(sub)
+    return p
 
+
+def _add_train(sub) -> None:
     t = sub.add_parser("train", help="train a sampler; writes a run directory",
                        description="Train a sampler with the shared loop. The run directory gets "
                        "config.json, a checkpoint every epoch, model.ckpt and metrics.json.")
@@ -215,6 +228,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config_flags(t)
     t.set_defaults(fn=cmd_train)
 
+
+def _add_evaluate(sub) -> None:
     e = sub.add_parser("evaluate", help="accuracy and error percentiles of a trained run",
                        description="Exact check on held-out targets (a fixed seed unseen in "
                        "training or per-epoch evaluation).")
@@ -226,12 +241,14 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--json", help="also write the figures to this JSON file")
     e.set_defaults(fn=cmd_evaluate)
 
+
+def _add_sample(sub) -> None:
     s = sub.add_parser("sample", help="one configuration for one target, with its check",
                        description="Answer one target and print the exact check. Exit 1 when "
                        "the answer fails the check (e.g. an unreachable target).")
     src = s.add_mutually_exclusive_group(required=True)
-    src.add_argument("--pretrained", metavar="NAME", help="a shipped sampler: planar2, ammr-dc, "
-                     "ammr-wbc, or panda (the Panda URDF, needs the urdf extra)")
+    src.add_argument("--pretrained", metavar="NAME", help="a shipped sampler: "
+                     f"{', '.join(PRETRAINED_NAMES)} (a URDF robot's needs the urdf extra)")
     src.add_argument("--run", metavar="DIR", help="a run directory")
     s.add_argument("--target", type=float, nargs="+", required=True, metavar="V",
                    help="target values, metres/radians; planar2: X Y [YAW]; ammr-dc, ammr-wbc: "
@@ -242,6 +259,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--device", default="cpu", help="torch device [cpu]")
     s.set_defaults(fn=cmd_sample)
 
+
+def _add_reproduce(sub) -> None:
     r = sub.add_parser("reproduce", help="the paper's tables and figures",
                        description="Reproduce the paper's Table 1 (epochs to 98 %% DRP), Table 2 "
                        "(sampling accuracy) or figures. Every method is tuned on the same "
@@ -252,7 +271,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--skip-after-miss", action="store_true",
                    help="table1: a method whose seed 0 misses 98 %% DRP within its cap trains no "
                         "further seeds (its mean is undefined anyway); they are listed as not run")
-    r.add_argument("--budget", default="full", help="smoke | full [full]")
+    r.add_argument("--budget", default="full", help=f"{' | '.join(BUDGETS)} [full]")
     r.add_argument("--out", default="results", help="output directory [results]")
     r.add_argument("--no-progress", action="store_true", help="no progress bars")
     r.add_argument("--episodes", type=int, default=None,
@@ -267,14 +286,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="tasks: which of task1 task2 task3 [all]")
     r.set_defaults(fn=cmd_reproduce)
 
+
+def _add_tune(sub) -> None:
     u = sub.add_parser("tune", help="hyperparameter search with Ray Tune (needs robkinet[tune])",
                        description="Search MLP structure x learning rate x batch size (the paper's "
                        "3 x 6 x 8 grid at --budget full) with Ray Tune; ASHA stops poor trials early. "
                        "Writes trials.csv/.md and best.json (for `train --config`) into --out; "
                        "the same command on an existing --out resumes the search.")
     u.add_argument("--scenario", default="planar2", help="scenario [planar2]")
-    u.add_argument("--method", default="robkinet", help="ann | ddpg | robkinet [robkinet]")
-    u.add_argument("--budget", default="full", help="smoke | full [full]")
+    u.add_argument("--method", default="robkinet", help=f"{' | '.join(TRAINABLE)} [robkinet]")
+    u.add_argument("--budget", default="full", help=f"{' | '.join(BUDGETS)} [full]")
     u.add_argument("--out", required=True, help="output directory (shared storage on a cluster)")
     u.add_argument("--address", help="a running Ray cluster, e.g. HEAD_IP:6379 [start Ray locally]")
     u.add_argument("--num-samples", type=int, help="search K distinct grid points drawn with "
@@ -285,6 +306,8 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--no-progress", action="store_true", help="no Ray status tables")
     u.set_defaults(fn=cmd_tune)
 
+
+def _add_demo(sub) -> None:
     d = sub.add_parser("demo", help="train RobKiNet on planar2 and write a report (~2 min)",
                        description="Train RobKiNet on the 2-DOF arm, evaluate it on 2,000 "
                        "held-out targets, and write report.md with plots into --out "
@@ -294,6 +317,8 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--no-progress", action="store_true", help="no progress bar")
     d.set_defaults(fn=cmd_demo)
 
+
+def _add_export(sub) -> None:
     x = sub.add_parser("export", help="write a trained network as ONNX or TorchScript",
                        description="Export the network of a run directory, with the scenario's "
                        "feature encoding inside the graph: input targets (n, 4, 4) float32, output "
@@ -303,7 +328,6 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--format", required=True, choices=["onnx", "torchscript"], help="file format")
     x.add_argument("--out", help="output file [RUN_DIR/model.onnx or RUN_DIR/model.torchscript.pt]")
     x.set_defaults(fn=cmd_export)
-    return p
 
 
 def _out_of_memory(exc: BaseException) -> bool:

@@ -41,7 +41,7 @@ class TrainConfig:
                        "scenario marks them, e.g. the Panda's) as angles (cos, sin) about mid-range "
                        "instead of a bounded value (runs saved before this field: off)")
     heads: int = _f(1, "network output heads per target (robkinet, ann): trained winner-takes-all, "
-                    "each starting at its own home; sample() answers with the best, sample(n=K) "
+                    "each starting at its own home; sample() answers with the best, sample_many(T, K) "
                     "with K of them")
     wta_share: float = _f(0.05, "with several heads: share of each target's loss spread evenly "
                           "over all heads (the rest goes to its best head)")

@@ -143,84 +143,129 @@ def fit(sampler, scenario: Scenario, config: TrainConfig, *, out_dir: str | Path
         stop_at_drp: likewise end after the first epoch whose DRP reaches this fraction
             (enough for "epochs to X % DRP" without paying for the rest of the schedule).
     """
-    out = Path(out_dir) if out_dir is not None else None
-    if not isinstance(config, TrainConfig):
-        raise InvalidInputError(f"config: expected a TrainConfig, got {type(config).__name__}")
-    if out is not None and (config.scenario, config.method) != (scenario.name, sampler.name):
-        # a run directory must be loadable: load_run rebuilds what its config names
-        raise InvalidInputError(
-            f"config names scenario {config.scenario!r} and method {config.method!r}, but fit got "
-            f"{scenario.name!r} and {sampler.name!r}; set them to match")
-    state = _prepare_dir(out, config, resume, overwrite)
-    if config.threads:
-        torch.set_num_threads(config.threads)
-    sampler.setup(scenario, config)
-    eval_targets = scenario.sample_targets(config.n_eval, seed=config.eval_seed)
-    shuffle = torch.Generator().manual_seed(config.seed)
-    fixed_train = None if config.redraw_targets else sampler.training_data(train_seed(config.seed))
-
-    if state is not None:
-        try:
-            sampler.load_state_dict(state["sampler"])
-            shuffle.set_state(state["rng"]["shuffle"])
-            torch.set_rng_state(state["rng"]["torch"])
-            history = list(state["history"])
-        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
-            raise CheckpointError(f"{out / CHECKPOINT} does not fit this run "
-                                  f"({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})"
-                                  ) from None
-    else:
-        ev = evaluate(sampler, eval_targets)
-        history = [_row(0, ev, ev["mean_error_m"], None, 0, 0, 0.0)]
-        if out is not None:
-            out.mkdir(parents=True, exist_ok=True)
-            atomic_write_json(out / CONFIG, _run_info(config))
-    d0 = history[0]["mean_error_m"]
-    start = history[-1]["epoch"] + 1
-
-    recorder = GradientRecorder(config.grad_pca) if config.grad_pca and sampler.trainable else None
-    hook = _chain_hooks(recorder, on_step)
+    run = _Run.start(sampler, scenario, config, out_dir, resume, overwrite)
     last_epoch = config.epochs if stop_after is None else min(config.epochs, stop_after)
-    bar = tqdm(range(start, last_epoch + 1), desc=f"{sampler.name}/{scenario.name}",
-               initial=start - 1, total=config.epochs, disable=not progress, unit="epoch",
-               dynamic_ncols=True)
+    hook = _chain_hooks(run.recorder, on_step)
+    bar = tqdm(range(run.next_epoch, last_epoch + 1), desc=f"{sampler.name}/{scenario.name}",
+               initial=run.next_epoch - 1, total=config.epochs, disable=not progress,
+               unit="epoch", dynamic_ncols=True)
     for epoch in bar:
-        data = fixed_train if fixed_train is not None else sampler.training_data(
-            train_seed(config.seed, epoch))
-        t0 = time.perf_counter()
-        stats = sampler.train_epoch(data, shuffle, on_step=hook)
-        seconds = time.perf_counter() - t0
-        prev = history[-1]
-        ev = evaluate(sampler, eval_targets)
-        history.append(_row(epoch, ev, d0, stats["loss"], prev["steps"] + stats["steps"],
-                            prev["samples"] + stats["samples"], prev["train_seconds"] + seconds))
-        for key in stats.keys() - {"loss", "steps", "samples"}:  # method-specific counters
-            history[-1][key] = prev.get(key, 0) + stats[key]
-        if recorder is not None:
-            history[-1]["grad_pca"] = recorder.epoch_ratios()
+        row = run.train_and_evaluate(epoch, hook)
         if on_epoch is not None:
             on_epoch(epoch, sampler)
-        if stop_at_drp is not None and history[-1]["drp"] >= stop_at_drp:
+        if stop_at_drp is not None and row["drp"] >= stop_at_drp:
             last_epoch = epoch
-        bar.set_postfix(loss=f"{stats['loss']:.2e}", drp=f"{history[-1]['drp']:.4f}",
-                        acc=f"{ev['accuracy']:.4f}")
-        if out is not None:
-            save_checkpoint(out / CHECKPOINT, {
-                "format": "robkinet-train", "epoch": epoch, "config": config.to_dict(),
-                "sampler": sampler.state_dict(), "history": history,
-                "rng": {"shuffle": shuffle.get_state(), "torch": torch.get_rng_state()},
-            })
+        bar.set_postfix(loss=f"{row['loss']:.2e}", drp=f"{row['drp']:.4f}",
+                        acc=f"{row['accuracy']:.4f}")
+        run.checkpoint(epoch)
         if on_metrics is not None:
-            on_metrics(history[-1])
+            on_metrics(row)
         if epoch == last_epoch:
             break
     bar.close()
-    if out is not None:
-        if last_epoch == config.epochs:
-            save_checkpoint(out / MODEL, {"format": "robkinet-model", "config": config.to_dict(),
-                                          "method": sampler.name, "model": sampler.model_state()})
-        atomic_write_json(out / METRICS, {"history": history, "summary": summarize(history)})
-    return history
+    run.finish(complete=last_epoch == config.epochs)
+    return run.history
+
+
+class _Run:
+    """One training run's state between the steps of :func:`fit`: set-up (:meth:`start`), an
+    epoch (:meth:`train_and_evaluate`), its checkpoint (:meth:`checkpoint`), the end
+    (:meth:`finish`)."""
+
+    def __init__(self, sampler, scenario, config, out, eval_targets, shuffle, fixed_train):
+        self.sampler, self.scenario, self.config, self.out = sampler, scenario, config, out
+        self.eval_targets, self.shuffle, self.fixed_train = eval_targets, shuffle, fixed_train
+        self.history: list[dict] = []
+        self.recorder = (GradientRecorder(config.grad_pca)
+                         if config.grad_pca and sampler.trainable else None)
+
+    @classmethod
+    def start(cls, sampler, scenario, config, out_dir, resume, overwrite) -> _Run:
+        """Check the arguments and the run directory, build the sampler, draw the evaluation
+        (and fixed training) targets, then either restore the checkpoint or evaluate epoch 0."""
+        out = Path(out_dir) if out_dir is not None else None
+        if not isinstance(config, TrainConfig):
+            raise InvalidInputError(f"config: expected a TrainConfig, got {type(config).__name__}")
+        if out is not None and (config.scenario, config.method) != (scenario.name, sampler.name):
+            # a run directory must be loadable: load_run rebuilds what its config names
+            raise InvalidInputError(
+                f"config names scenario {config.scenario!r} and method {config.method!r}, but fit "
+                f"got {scenario.name!r} and {sampler.name!r}; set them to match")
+        state = _prepare_dir(out, config, resume, overwrite)
+        if config.threads:
+            torch.set_num_threads(config.threads)
+        sampler.setup(scenario, config)
+        eval_targets = scenario.sample_targets(config.n_eval, seed=config.eval_seed)
+        shuffle = torch.Generator().manual_seed(config.seed)
+        fixed = None if config.redraw_targets else sampler.training_data(train_seed(config.seed))
+        run = cls(sampler, scenario, config, out, eval_targets, shuffle, fixed)
+        if state is not None:
+            run.restore(state)
+        else:
+            ev = evaluate(sampler, eval_targets)
+            run.history = [_row(0, ev, ev["mean_error_m"], None, 0, 0, 0.0)]
+            if out is not None:
+                out.mkdir(parents=True, exist_ok=True)
+                atomic_write_json(out / CONFIG, _run_info(config))
+        return run
+
+    def restore(self, state: dict) -> None:
+        """Load the sampler, the RNG states and the history from a training checkpoint."""
+        try:
+            self.sampler.load_state_dict(state["sampler"])
+            self.shuffle.set_state(state["rng"]["shuffle"])
+            torch.set_rng_state(state["rng"]["torch"])
+            self.history = list(state["history"])
+        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+            raise CheckpointError(f"{self.out / CHECKPOINT} does not fit this run "
+                                  f"({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})"
+                                  ) from None
+
+    @property
+    def next_epoch(self) -> int:
+        return self.history[-1]["epoch"] + 1
+
+    def train_and_evaluate(self, epoch: int, hook) -> dict:
+        """Train one epoch, evaluate, append and return its history row."""
+        cfg, sampler = self.config, self.sampler
+        data = self.fixed_train if self.fixed_train is not None else sampler.training_data(
+            train_seed(cfg.seed, epoch))
+        t0 = time.perf_counter()
+        stats = sampler.train_epoch(data, self.shuffle, on_step=hook)
+        seconds = time.perf_counter() - t0
+        prev = self.history[-1]
+        ev = evaluate(sampler, self.eval_targets)
+        row = _row(epoch, ev, self.history[0]["mean_error_m"], stats["loss"],
+                   prev["steps"] + stats["steps"], prev["samples"] + stats["samples"],
+                   prev["train_seconds"] + seconds)
+        for key in stats.keys() - {"loss", "steps", "samples"}:  # method-specific counters
+            row[key] = prev.get(key, 0) + stats[key]
+        if self.recorder is not None:
+            row["grad_pca"] = self.recorder.epoch_ratios()
+        self.history.append(row)
+        return row
+
+    def checkpoint(self, epoch: int) -> None:
+        """Write the resumable checkpoint of ``epoch`` (atomic), if the run has a directory."""
+        if self.out is None:
+            return
+        save_checkpoint(self.out / CHECKPOINT, {
+            "format": "robkinet-train", "epoch": epoch, "config": self.config.to_dict(),
+            "sampler": self.sampler.state_dict(), "history": self.history,
+            "rng": {"shuffle": self.shuffle.get_state(), "torch": torch.get_rng_state()},
+        })
+
+    def finish(self, complete: bool) -> None:
+        """``model.ckpt`` when the schedule ran to its end, and ``metrics.json``."""
+        if self.out is None:
+            return
+        if complete:
+            save_checkpoint(self.out / MODEL, {"format": "robkinet-model",
+                                               "config": self.config.to_dict(),
+                                               "method": self.sampler.name,
+                                               "model": self.sampler.model_state()})
+        atomic_write_json(self.out / METRICS, {"history": self.history,
+                                               "summary": summarize(self.history)})
 
 
 def _chain_hooks(*hooks):

@@ -1,4 +1,5 @@
-"""Battery workstation geometry (DESIGN §2): pack footprint, bolt targets, keep-out, workcell."""
+"""Battery workstation geometry: a 1.6 m × 1.0 m pack at the origin, bolts on its top at
+0.70–0.90 m (tool pointing down), the keep-out footprint grown by 0.35 m, the 2.5 m workcell."""
 
 from __future__ import annotations
 

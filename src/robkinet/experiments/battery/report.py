@@ -18,7 +18,7 @@ from .tasks import TASKS, TaskConfig, load_sampler, make_episode, run_episode, s
 
 __all__ = ["TASK_EPISODES", "run_task", "reproduce_tasks", "tasks_markdown", "write_rows", "cli_tasks"]
 
-#: episodes per task for each budget (DESIGN: >= 100 at the full budget)
+#: episodes per task for each budget (at least 100 at the full budget)
 TASK_EPISODES = {"smoke": 3, "full": 100}
 EPISODE_SEED = 7_000_000  #: episode i of task t uses seed EPISODE_SEED + 1000·t + i
 
