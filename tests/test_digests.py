@@ -1,9 +1,13 @@
 """Behaviour preserved: every shipped sampler gives bit-identical answers on fixed targets.
 
-The digests in ``data/answer_digests.json`` were written from the code before the contracts
-refactor (``python tests/test_digests.py --write``); a change that alters any answer of a shipped
-sampler by one bit — in ``sample(T)``, ``sample(T, refine=True)`` or the best-first
-alternatives — fails here and must be justified and the file rewritten in the same commit.
+The digests in ``data/answer_digests.json`` (``python tests/test_digests.py --write``) pin every
+shipped sampler's answers and ok flags; a change that alters any of them by one bit — in
+``sample(T)``, ``sample(T, refine=True)`` or the best-first alternatives — fails here and must
+be justified in the commit that rewrites the file. History: written before the contracts
+refactor, which left them unchanged; rewritten when the check moved to float64 (ammr-dc ranks
+its two passing heads by float64 errors: 28 of the 48 answers are the other passing head) and
+answers were clamped into the limits rounded inward (panda: 4 answers moved by <= 2.4e-7 rad,
+and their refinements converged elsewhere); every ok flag stayed the same.
 """
 
 from __future__ import annotations
@@ -24,15 +28,17 @@ N_TARGETS = 48
 TARGET_SEED = 4242
 
 
-def _digest(*tensors: torch.Tensor) -> str:
-    h = hashlib.sha256()
-    for t in tensors:
-        h.update(str(t.dtype).encode())
+def _digest(configs: torch.Tensor, ok: torch.Tensor) -> dict[str, str]:
+    """SHA-256 of the answers and, apart, of their ok flags (so a failure says which moved)."""
+    out = {}
+    for key, t in (("configs", configs), ("ok", ok)):
+        h = hashlib.sha256(str(t.dtype).encode())
         h.update(t.detach().contiguous().cpu().numpy().tobytes())
-    return h.hexdigest()
+        out[key] = h.hexdigest()
+    return out
 
 
-def answers(name: str) -> dict[str, str]:
+def answers(name: str) -> dict[str, dict[str, str]]:
     """Digests of the shipped sampler ``name``'s answers (float32 targets, 1 thread)."""
     torch.set_num_threads(1)
     s = rk.pretrained(name)

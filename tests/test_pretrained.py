@@ -69,3 +69,38 @@ def test_panda_shipped_sampler_is_exact_after_refinement():
     configs, ok = s.sample(T, refine=True)
     assert float(ok.float().mean()) >= 0.98 and bool((ok | ~ok_raw).all())
     assert torch.equal(s.scenario.check(configs, T).ok, ok)
+
+
+def _independent_float64_verdict(scn, q, T):
+    """ok recomputed from scratch in float64: limits compared in float64 and the task errors of
+    the float64 values of the answers (what a float64 controller sees)."""
+    q64, T64 = q.double(), T.double()
+    pos, rot = scn.task_error(q64, T64)
+    inside = ((q64 >= scn.lower) & (q64 <= scn.upper)).all(-1)
+    ok = inside & (pos <= scn.position_tolerance)
+    return ok & (rot <= scn.rotation_tolerance) if scn.rotation_tolerance is not None else ok
+
+
+@pytest.mark.parametrize("name", PRETRAINED_NAMES)
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_answers_come_in_the_targets_dtype_and_ok_holds_in_float64(name, dtype):
+    s = rk.pretrained(name)
+    T = s.scenario.sample_targets(200, seed=HELD_OUT_SEED + 1, dtype=dtype)
+    for refine in (False, True):
+        q, ok = s.sample(T, refine=refine)
+        assert q.dtype == dtype
+        res = s.scenario.check(q, T)
+        assert res.position_error.dtype == torch.float64  # the check computes in float64
+        assert torch.equal(ok, res.ok)
+        if s.scenario.out_dim == s.scenario.robot.dof:  # ammr-dc: ok also needs its arm branch
+            assert not (ok & ~_independent_float64_verdict(s.scenario, q, T)).any()
+        assert bool(((q.double() >= s.scenario.lower) & (q.double() <= s.scenario.upper)).all())
+
+
+def test_inside_limits_rounds_float32_limits_inward():
+    scn = rk.scenario("planar2")
+    q = torch.tensor([[10.0, -10.0]], dtype=torch.float32)
+    inside = scn.inside_limits(q).double()
+    assert bool((inside >= scn.lower).all() and (inside <= scn.upper).all())
+    assert 0 < float(scn.upper[0] - inside[0, 0]) < 1e-6  # one float32 step inside pi
+    assert float(torch.tensor(torch.pi, dtype=torch.float32).double()) > torch.pi  # the hazard

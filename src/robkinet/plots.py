@@ -146,7 +146,6 @@ def plot_training_tracks(scenario, targets: torch.Tensor, tracks: dict[str, torc
     names = list(tracks)
     fig, ax = plt.subplots(1, len(names), figsize=(4.2 * len(names), 4.2), squeeze=False)
     reach = float(scenario.robot.lengths.sum())
-    labels = {"ann": "ANN", "ddpg": "DDPG", "robkinet": "RobKiNet"}
     for a, name in zip(ax[0], names, strict=True):
         tr = tracks[name].numpy()  # (epochs + 1, n_targets, 2)
         a.add_patch(plt.Circle((0, 0), reach, fill=False, ls=":", color="grey"))
@@ -157,7 +156,7 @@ def plot_training_tracks(scenario, targets: torch.Tensor, tracks: dict[str, torc
                       s=12, edgecolors=c, linewidths=0.5, zorder=3)
             t = targets[k, :2, 3].numpy()
             a.plot(t[0], t[1], "*", color=c, ms=14, mec="k", zorder=4)
-        a.set(title=f"{labels.get(name, name)}: answers over {len(tr) - 1} epochs",
+        a.set(title=f"{name}: answers over {len(tr) - 1} epochs",
               xlabel="x (m)", ylabel="y (m)", xlim=(-0.6, 0.6), ylim=(-0.6, 0.6))
         a.set_aspect("equal")
         a.grid(alpha=0.3)

@@ -128,7 +128,7 @@ def refine(scenario, configs, targets, iterations: int = 10, damping: float = 1e
     with torch.no_grad():
         q = space.project(space.to_full(configs.reshape(-1, scenario.out_dim).double(), T))
         q = _lm(space, q, T, int(iterations), float(damping), position_tol, rotation_tol)
-    return space.from_full(q).to(dtype).reshape(*batch, scenario.out_dim)
+    return scenario.inside_limits(space.from_full(q).to(dtype)).reshape(*batch, scenario.out_dim)
 
 
 def _step(J, r, lam, eye):

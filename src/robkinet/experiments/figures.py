@@ -59,7 +59,8 @@ def make_figures(scn_name: str, b: Budget, out: Path, progress: bool = True) -> 
     true = torch.stack([-scn.loss(grid, T.expand(len(grid), 4, 4)) for T in q_targets])
     return [
         plots.plot_cfs(scn, probes[:3], figdir / "a_cfs.png"),
-        plots.plot_training_tracks(scn, probes, tracks, figdir / "b_outputs_over_training.png"),
+        plots.plot_training_tracks(scn, probes, {method_class(m).label: t for m, t in tracks.items()},
+                                   figdir / "b_outputs_over_training.png"),
         plots.plot_drp({method_class(m).label: h for m, h in histories.items()}, figdir / "c_drp.png"),
         plots.plot_grad_pca({method_class(m).label: h for m, h in histories.items()},
                             figdir / "d_grad_pca.png"),

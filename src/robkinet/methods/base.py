@@ -131,6 +131,9 @@ class Sampler(ABC):
                ) -> tuple[torch.Tensor, torch.Tensor]:
         """``targets (n_targets, 4, 4)`` → ``(configs (n_targets, out_dim), ok (n_targets,) bool)``.
 
+        Answers come in the targets' dtype (float64 in, float64 out) and inside the limits as
+        that dtype holds them; ``ok`` is the exact check in float64 of the returned values.
+
         A stochastic sampler re-proposes for the targets that fail the exact check, up to
         ``attempts`` proposals per target; a deterministic one answers once.
 
@@ -187,16 +190,19 @@ class Sampler(ABC):
         return best[:, : int(k)], ok[:, : int(k)]
 
     def _targets(self, targets) -> torch.Tensor:
-        """Validated ``targets (n, 4, 4)`` in the sampler's dtype and device."""
+        """Validated ``targets (n, 4, 4)`` on the sampler's device, in their own float dtype
+        (float32 or float64; any other in the default dtype): answers come back in it."""
         if self.scenario is None:
             raise InvalidInputError(f"{self.name}: call setup() or rk.fit() before sampling")
         targets = check_poses(targets)
         if targets.dim() != 3:
             raise InvalidInputError(f"targets: expected shape (n, 4, 4), got {tuple(targets.shape)}")
-        targets = targets.to(device=self.device, dtype=torch.get_default_dtype())
-        if not bool(torch.isfinite(targets).all()):  # finite in float64, not in float32
-            raise InvalidInputError(f"targets: values beyond the {targets.dtype} range the sampler "
-                                    f"works in (|x| > {torch.finfo(targets.dtype).max:.3g})")
+        dtype = targets.dtype if targets.dtype in (torch.float32, torch.float64) else None
+        targets = targets.to(device=self.device, dtype=dtype or torch.get_default_dtype())
+        work = torch.get_default_dtype()  # what the networks compute in
+        if not bool(torch.isfinite(targets.to(work)).all()):  # finite in float64, not in float32
+            raise InvalidInputError(f"targets: values beyond the {work} range the sampler "
+                                    f"works in (|x| > {torch.finfo(work).max:.3g})")
         return targets
 
     def _refine_other_heads(self, targets, configs, ok) -> None:

@@ -166,7 +166,7 @@ class DDPGSampler(Sampler):
         obs = self.scenario.features(targets).float().to(self.model.device)
         with torch.no_grad():
             a = self.model.actor(obs).to(targets)
-        return action_to_config(self.scenario, a)
+        return self.scenario.inside_limits(action_to_config(self.scenario, a))
 
     def q_values(self, targets: torch.Tensor, configs: torch.Tensor) -> torch.Tensor:
         """The critic's Q(target, configuration), ``(n,)`` — for the paper's reward maps."""

@@ -44,7 +44,9 @@ class NetworkSampler(Sampler):
             raise InvalidInputError(f"{self.name}: n={n} answers asked of a network with "
                                     f"{self.net.heads} head(s); train with --heads >= {n}")
         self.net.eval()
-        return self.net(self.scenario.features(targets))
+        work = next(self.net.parameters()).dtype
+        out = self.net(self.scenario.features(targets).to(work))
+        return self.scenario.inside_limits(out.to(targets.dtype))
 
     def propose(self, targets):
         return self.propose_checked(targets)[0]

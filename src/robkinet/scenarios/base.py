@@ -116,6 +116,7 @@ class Scenario(ABC):
         #: a generic (non-singular) configuration where learned samplers start, ``(out_dim,)``
         self.home = (torch.as_tensor(home, dtype=torch.float64) if home is not None
                      else (self.lower + self.upper) / 2)
+        self._inward: dict[tuple, tuple[torch.Tensor, torch.Tensor]] = {}
         if not (len(self.output_names) == self.lower.numel() == self.upper.numel()
                 == len(self.periodic)):
             raise InvalidInputError("output names, limits and periodic flags must match in length")
@@ -163,7 +164,7 @@ class Scenario(ABC):
         """``n`` configurations ``(n, out_dim)`` uniform in the output space (RS's proposal)."""
         u = torch.rand(n, self.out_dim, generator=generator, dtype=torch.float64)
         q = self.lower + (self.upper - self.lower) * u
-        return q.to(dtype=like.dtype, device=like.device)
+        return self.inside_limits(q.to(dtype=like.dtype, device=like.device))
 
     @abstractmethod
     def target_from_values(self, values: list[float]) -> torch.Tensor:
@@ -179,6 +180,21 @@ class Scenario(ABC):
         """Output-space limits ``(out_dim,)`` each, in ``x``'s dtype and device."""
         return (self.lower.to(dtype=x.dtype, device=x.device),
                 self.upper.to(dtype=x.dtype, device=x.device))
+
+    def inside_limits(self, configs: torch.Tensor) -> torch.Tensor:
+        """``configs (..., out_dim)`` clamped into the output limits as ``configs``' dtype holds
+        them, each limit rounded inward: a value inside in its own dtype is then inside in float64
+        too (float32's nearest value to 2.8973 is 2.8973000050, outside a float64 limit of
+        2.8973). Values already strictly inside are unchanged."""
+        key = (configs.dtype, configs.device)
+        if key not in self._inward:
+            lo, hi = self.lower.to(configs.dtype), self.upper.to(configs.dtype)
+            up, down = torch.full_like(lo, math.inf), torch.full_like(hi, -math.inf)
+            lo = torch.where(lo.double() < self.lower, torch.nextafter(lo, up), lo)
+            hi = torch.where(hi.double() > self.upper, torch.nextafter(hi, down), hi)
+            self._inward[key] = (lo.to(configs.device), hi.to(configs.device))
+        lo, hi = self._inward[key]
+        return torch.minimum(torch.maximum(configs, lo), hi)
 
     def limit_violation(self, configs: torch.Tensor) -> torch.Tensor:
         """``configs (n, out_dim)`` → ``(n,)`` summed hinge distance outside the limits (≥ 0)."""
@@ -204,26 +220,31 @@ class Scenario(ABC):
         (n, 4, 4)`` in their dtype and device): :meth:`loss_from_errors` of the task errors."""
         return self.loss_from_errors(configs, *self.task_error_unchecked(configs, targets))
 
-    def _pairs(self, configs, targets) -> tuple[torch.Tensor, torch.Tensor]:
-        """Validated ``(configs (n, out_dim), targets (n, 4, 4))``, targets cast to configs'
-        dtype and device; raises :class:`~robkinet.errors.InvalidInputError` otherwise."""
+    def _pairs(self, configs, targets, dtype: torch.dtype | None = None
+               ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Validated ``(configs (n, out_dim), targets (n, 4, 4))``, both cast to ``dtype``
+        (default: configs') on configs' device; raises
+        :class:`~robkinet.errors.InvalidInputError` otherwise."""
         targets = check_poses(targets)
         configs = check_trailing(configs, "configs", (self.out_dim,))
         if targets.dim() != 3 or configs.dim() != 2 or len(targets) != len(configs):
             raise InvalidInputError(
                 f"expected configs (n, {self.out_dim}) and targets (n, 4, 4) with the same n, "
                 f"got {tuple(configs.shape)} and {tuple(targets.shape)}")
-        return configs, targets.to(dtype=configs.dtype, device=configs.device)
+        dtype = dtype or configs.dtype
+        return configs.to(dtype), targets.to(dtype=dtype, device=configs.device)
 
     # -- the exact check -----------------------------------------------------
     @final
     def check(self, configs, targets) -> CheckResult:
-        """Exact check of ``configs (n, out_dim)`` against ``targets (n, 4, 4)``.
+        """Exact check of ``configs (n, out_dim)`` against ``targets (n, 4, 4)``, computed in
+        float64 whatever their dtypes (what a float64 controller would see of these values);
+        the errors come back in float64.
 
         Raises :class:`~robkinet.errors.InvalidInputError` on wrong shapes or NaN/inf;
         an unreachable target is not an error: its ``ok`` is False.
         """
-        configs, targets = self._pairs(configs, targets)
+        configs, targets = self._pairs(configs, targets, torch.float64)
         with torch.no_grad():
             return self.check_unchecked(configs, targets)
 
