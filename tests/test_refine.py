@@ -172,3 +172,19 @@ def test_refine_options_are_checked(bad):
     T = scn.sample_targets(4, seed=0)
     with pytest.raises(rk.InvalidInputError, match=next(iter(bad))):
         refine(scn, scn.solutions(T)[:, 0], T, **bad)
+
+
+def test_random_restarts_solve_what_the_answers_missed_and_are_deterministic():
+    scn = rk.scenario("planar2")
+    s = rk.make_sampler("rs").setup(scn, rk.TrainConfig(scenario="planar2", method="rs"))
+    T = scn.sample_targets(20, seed=3, dtype=torch.float64)
+    runs = []
+    for _ in range(2):
+        q = torch.zeros(20, 2, dtype=torch.float64)
+        ok = torch.zeros(20, dtype=torch.bool)
+        ok[0] = True  # an answer that passed is kept as it is
+        s._refine_from_restarts(T, q, ok)
+        runs.append(q)
+        assert bool(ok.all()) and torch.equal(q[0], torch.zeros(2, dtype=torch.float64))
+        assert bool(scn.check(q[1:], T[1:]).ok.all())
+    assert torch.equal(runs[0], runs[1])

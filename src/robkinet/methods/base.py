@@ -13,7 +13,17 @@ from ..errors import InvalidInputError
 from ..scenarios import Scenario
 from ..validation import check_count, check_device, check_poses
 
-__all__ = ["Sampler"]
+__all__ = ["Sampler", "RESTARTS", "RESTART_ITERATIONS", "RESTART_SEED"]
+
+#: ``sample(refine=True)``: targets still failing after every head was refined get this many
+#: refinements from uniformly random starts, all at once (a numerical IK's restarts, only for
+#: the rare targets the network's answers miss), each of up to :data:`RESTART_ITERATIONS`
+#: LM steps (from a random start 10 steps rarely suffice: 1 of 64 tries on the Panda's
+#: hardest held-out targets, 14 of 64 with 100)
+RESTARTS = 16
+RESTART_ITERATIONS = 50
+#: seed of those random starts (fixed: the same call gives the same answers)
+RESTART_SEED = 7_777
 
 
 class Sampler(ABC):
@@ -140,7 +150,8 @@ class Sampler(ABC):
         ``refine=True`` polishes every answer with a few Levenberg–Marquardt steps
         (:func:`robkinet.refine.refine`) before the check; a multi-head network's target whose
         refined answer still fails has its other heads refined in turn, best first, until one
-        passes.
+        passes, and a target that still fails then gets up to :data:`RESTARTS` refinements
+        from random starts.
 
         ``n`` is deprecated: ``sample(targets, n=K)`` is :meth:`sample_many` ``(targets, K)``.
         """
@@ -165,6 +176,7 @@ class Sampler(ABC):
                 configs, ok = refinement.refine_answers(self.scenario, configs, targets, ok)
                 if self.heads > 1:
                     self._refine_other_heads(targets, configs, ok)
+                self._refine_from_restarts(targets, configs, ok)
         return configs, ok
 
     def sample_many(self, targets, k: int, refine: bool = False
@@ -204,6 +216,26 @@ class Sampler(ABC):
             raise InvalidInputError(f"targets: values beyond the {work} range the sampler "
                                     f"works in (|x| > {torch.finfo(work).max:.3g})")
         return targets
+
+    def _refine_from_restarts(self, targets, configs, ok) -> None:
+        """In place: targets whose answer still fails get :data:`RESTARTS` refinements from
+        random starts (uniform in the output space, seeded by :data:`RESTART_SEED`) in one
+        batch; the first that passes is kept."""
+        idx = (~ok).nonzero().flatten()
+        if idx.numel() == 0:
+            return
+        g = torch.Generator().manual_seed(RESTART_SEED)
+        start = self.scenario.sample_configs(RESTARTS * len(idx), g, like=configs)
+        T = targets[idx].repeat(RESTARTS, 1, 1)  # restart r of target i at row r * m + i
+        q, passed = refinement.refine_answers(self.scenario, start, T,
+                                              torch.zeros(len(T), dtype=torch.bool, device=ok.device),
+                                              iterations=RESTART_ITERATIONS)
+        passed = passed.view(RESTARTS, len(idx))
+        first = passed.double().argmax(0)  # the first restart that passed (0 when none did)
+        found = passed.any(0)
+        best = q.view(RESTARTS, len(idx), -1)[first, torch.arange(len(idx))]
+        configs[idx[found]] = best[found]
+        ok[idx[found]] = True
 
     def _refine_other_heads(self, targets, configs, ok) -> None:
         """In place: for targets whose refined answer fails, refine their other heads in rank
