@@ -17,12 +17,12 @@ LAYERS = {
     "robkinet._version": 0, "robkinet.errors": 0, "robkinet.validation": 0,
     "robkinet.checkpoint": 0, "robkinet.nn": 0, "robkinet.config": 0, "robkinet.metrics": 0,
     "robkinet.kinematics": 1,
-    "robkinet.robots": 2,
+    "robkinet.robots": 2, "robkinet.collision": 2,
     "robkinet.scenarios": 3, "robkinet.refine": 3,
     "robkinet.methods": 4,
     "robkinet.training": 5, "robkinet.pretrained": 5, "robkinet.export": 5,
     "robkinet.experiments": 6, "robkinet.plots": 6,
-    "robkinet.cli": 7, "robkinet.demo": 7,
+    "robkinet.cli": 7, "robkinet.demo": 7, "robkinet.view": 7,
     "robkinet": 8,
 }
 #: private attributes of third-party objects that robkinet must touch, with the reason

@@ -1,0 +1,477 @@
+"""Exact collision checking of a URDF robot against itself and a :class:`~.scene.Scene`, with
+Pinocchio and its collision library coal (``pip install pin``).
+
+:class:`CollisionChecker` loads the robot's kinematic model (``pin.Model``) and its collision
+geometries (``pin.GeometryModel``) from the URDF, adds each obstacle as a geometry fixed to the
+universe (the URDF's root link: robkinet's base frame), and checks
+
+* **self-collision pairs**: every two robot geometries on different links, less the pairs
+  on the same moving body (links joined by fixed joints never move relative to each other),
+  less the pairs of links adjacent in the URDF (one joint apart), less the pairs the robot's
+  SRDF disables (``pin.removeCollisionPairs``);
+* **robot–obstacle pairs**: every robot geometry against every obstacle (obstacles are not
+  checked against each other).
+
+Meshes are replaced by their convex hulls (``convex=True``, the default): coal treats a mesh
+as a triangle surface, which has no inside, so its signed distance is 0 (not minus the depth)
+when it penetrates, and a shape wholly inside it is not seen. A hull is a solid, with an exact
+signed distance (GJK; EPA for the penetration depth). It is also conservative: it contains the
+mesh. :attr:`LinkGeometry.hull_excess` says by how much: the Panda's collision meshes are
+convex already (their hulls are < 0.04 % larger), the UR5's are not (its upper arm's and
+forearm's hulls are ~50 % larger, its other links' 6–18 %). ``convex=False`` keeps the triangle
+surfaces.
+
+Configurations come in robkinet's joint order (``joint_names``, e.g. a
+:class:`~robkinet.kinematics.UrdfChain`'s); Pinocchio's model may hold more joints (the Panda's
+two finger joints): they are matched by name, and the joints robkinet does not drive are held at
+``held[name]``, by default at Pinocchio's neutral value clamped into the joint's limits (0 for
+the Panda's fingers: closed).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..errors import InvalidInputError, RobkinetError, UnknownNameError
+from ..kinematics.urdf import UrdfChain, resolve_urdf, robot_from_urdf
+from ..validation import check_trailing
+from .scene import Obstacle, Scene
+
+__all__ = ["CollisionChecker", "CollisionResult", "LinkGeometry", "default_srdf", "obstacle_shape",
+           "GJK_TOLERANCE"]
+
+#: coal's GJK and EPA tolerance (m) for every pair. Its default, 1e-6, leaves distances that
+#: depend on the call history at that level (each call warm-starts from the previous one's
+#: support points); at 1e-9 they agree to ~1e-12 m whatever came before, for no measurable cost
+GJK_TOLERANCE = 1e-9
+
+
+def _pin():
+    try:
+        import pinocchio as pin
+    except ImportError:
+        raise RobkinetError("collision checking needs Pinocchio: pip install pin") from None
+    return pin
+
+
+def _coal():
+    """coal (Pinocchio ≥ 3.4), else its older name hpp-fcl: the same shapes either way."""
+    try:
+        import coal
+    except ImportError:
+        try:
+            import hppfcl as coal
+        except ImportError:
+            raise RobkinetError("collision checking needs Pinocchio with coal: pip install pin"
+                                ) from None
+    return coal
+
+
+def obstacle_shape(obstacle: Obstacle):
+    """The coal shape of ``obstacle``, in its own frame: ``coal.Box`` takes full side lengths,
+    ``coal.Capsule`` / ``coal.Cylinder`` a radius and the full length along z."""
+    coal = _coal()
+    if obstacle.type == "box":
+        return coal.Box(*obstacle.size)
+    if obstacle.type == "sphere":
+        return coal.Sphere(obstacle.radius)
+    if obstacle.type == "capsule":
+        return coal.Capsule(obstacle.radius, obstacle.length)
+    return coal.Cylinder(obstacle.radius, obstacle.length)
+
+
+def default_srdf(urdf: str | Path) -> Path | None:
+    """The SRDF that sits beside a URDF as in ROS description packages and example-robot-data:
+    ``PKG/urdf/NAME.urdf`` → ``PKG/srdf/NAME.srdf``, or ``None`` when there is none (e.g. the
+    Panda's ``panda.srdf``; the UR5's ``ur5_robot.urdf`` has none by that name, its SRDF is
+    ``ur_description/srdf/ur5.srdf``)."""
+    path = resolve_urdf(urdf)
+    candidate = path.parent.parent / "srdf" / f"{path.stem}.srdf"
+    return candidate if candidate.is_file() else None
+
+
+def _package_dirs(extra: Sequence[str | Path]) -> list[str]:
+    """Where ``package://`` mesh URIs are looked up: ``extra``, then the installed
+    example-robot-data's share folder (its URDFs say ``package://example-robot-data/robots/...``)."""
+    from importlib import metadata
+
+    dirs = [str(Path(d)) for d in extra]
+    try:
+        dist = metadata.distribution("example-robot-data")
+    except metadata.PackageNotFoundError:
+        return dirs
+    share = Path(dist.locate_file("cmeel.prefix/share"))
+    return [*dirs, str(share)] if share.is_dir() else dirs
+
+
+@dataclass(frozen=True)
+class LinkGeometry:
+    """One collision geometry of a robot link, as the checker uses it.
+
+    Attributes:
+        link: the URDF link it belongs to.
+        name: Pinocchio's name for it (``LINK_k``).
+        kind: ``"convex"`` (a mesh's hull), ``"mesh"`` (triangles), ``"box"``, ``"sphere"``,
+            ``"capsule"``, ``"cylinder"``, or coal's class name for another shape.
+        placement: ``(4, 4)`` float64, the geometry's frame in the link's frame.
+        vertices: ``(k, 3)`` float64 in the geometry's frame, for ``convex`` and ``mesh``
+            (the hull's vertices for ``convex``); ``None`` for primitives.
+        size: a box's full side lengths ``(3,)``, else ``None``.
+        radius: a sphere's, capsule's or cylinder's radius, else ``None``.
+        length: a capsule's or cylinder's full length along its z, else ``None``.
+        hull_excess: ``hull volume / mesh volume − 1`` for ``convex`` (0 for a convex mesh),
+            else 0.
+        geometry: the coal object itself.
+    """
+
+    link: str
+    name: str
+    kind: str
+    placement: torch.Tensor
+    vertices: torch.Tensor | None
+    size: torch.Tensor | None
+    radius: float | None
+    length: float | None
+    hull_excess: float
+    geometry: object
+
+
+@dataclass(frozen=True)
+class CollisionResult:
+    """Outcome of :meth:`CollisionChecker.check` for ``n`` configurations.
+
+    Attributes:
+        collision_free: ``(n,)`` bool — no checked pair intersects (coal's collision test).
+        min_distance: ``(n,)`` float64 metres, the smallest signed distance over the checked
+            pairs: the gap when positive, minus the penetration depth when negative; ``inf``
+            when there are no pairs, ``NaN`` when distances were not asked for.
+        pair: ``n`` names of each row's worst pair, the closest one (``"LINK / LINK"`` or
+            ``"LINK / obstacle i (type)"``); without distances, the first colliding pair or
+            ``""``.
+        depth: ``(n,)`` float64 metres, that pair's penetration depth ``max(0, −min_distance)``
+            (``NaN`` without distances).
+        distances: ``(n, len(pair_names))`` float64 signed distance of every pair, or ``None``
+            unless asked for (``all_pairs=True``).
+        pair_names: the checked pairs' names, in the columns' order.
+    """
+
+    collision_free: torch.Tensor
+    min_distance: torch.Tensor
+    pair: list[str]
+    depth: torch.Tensor
+    distances: torch.Tensor | None
+    pair_names: tuple[str, ...]
+
+    def reasons(self) -> list[str]:
+        """One line per row: ``"free (closest: PAIR at 12.3 mm)"`` or
+        ``"collision: PAIR (depth 4.5 mm)"``."""
+        out = []
+        for i, free in enumerate(self.collision_free.tolist()):
+            d = float(self.min_distance[i])
+            if free:
+                out.append(f"free (closest: {self.pair[i]} at {d * 1e3:.3g} mm)"
+                           if self.pair[i] and math.isfinite(d) else "free")
+            else:
+                depth = float(self.depth[i])
+                out.append(f"collision: {self.pair[i]}" + (f" (depth {depth * 1e3:.3g} mm)"
+                                                           if math.isfinite(depth) else ""))
+        return out
+
+
+class CollisionChecker:
+    """Exact self- and obstacle-collision checks of a URDF robot: ``q (n, dof) → CollisionResult``.
+
+    Args:
+        urdf: the URDF file (``"example-robot-data:..."`` names a file of that package).
+        scene: the obstacles (a :class:`~.scene.Scene`, or ``None`` for none).
+        srdf: the SRDF whose ``disable_collisions`` are dropped from the self-collision pairs;
+            ``"auto"`` (default) takes :func:`default_srdf`'s file if there is one, ``None``
+            takes none.
+        joint_names: robkinet's joint order, the columns of ``q``; or ``end_link``: the joints of
+            ``rk.robot_from_urdf(urdf, end_link)``; neither: every one-degree-of-freedom joint of
+            Pinocchio's model, in its order.
+        held: values for joints of the model that ``q`` does not hold (default: neutral).
+        convex: replace meshes by their convex hulls (see the module's docstring).
+        package_dirs: extra folders in which to resolve ``package://`` mesh URIs.
+
+    Raises :class:`~robkinet.errors.InvalidInputError` for an unreadable URDF or SRDF and
+    :class:`~robkinet.errors.UnknownNameError` for a joint name the model does not have.
+    """
+
+    def __init__(self, urdf: str | Path, scene: Scene | None = None, srdf: str | Path | None = "auto",
+                 joint_names: Sequence[str] | None = None, end_link: str | None = None,
+                 held: Mapping[str, float] | None = None, convex: bool = True,
+                 package_dirs: Sequence[str | Path] = ()):
+        pin = _pin()
+        scene = Scene() if scene is None else scene
+        if not isinstance(scene, Scene):
+            raise InvalidInputError(f"scene: expected a Scene or None, got {type(scene).__name__}")
+        path = resolve_urdf(urdf)
+        if not path.is_file():
+            raise InvalidInputError(f"URDF file {path} does not exist")
+        try:
+            model = pin.buildModelFromUrdf(str(path))
+            geom = pin.buildGeomFromUrdf(model, str(path), pin.GeometryType.COLLISION,
+                                         package_dirs=_package_dirs(package_dirs))
+        except Exception as exc:  # noqa: BLE001 - any loader failure means a bad file or mesh
+            raise InvalidInputError(f"{path}: Pinocchio cannot load it ({type(exc).__name__}: "
+                                    f"{exc})") from None
+        self.model, self.geometry_model, self.scene, self.urdf = model, geom, scene, path
+        self.convex = bool(convex)
+        self.joint_names = self._joint_order(joint_names, end_link)
+        self._columns, self._base_q = self._joint_map(held or {})
+        self._link_geometries = self._robot_geometries()
+        n_robot = geom.ngeoms
+        self.srdf = self._self_pairs(srdf)
+        #: self-collision pairs checked (after the SRDF), then robot–obstacle pairs
+        self.n_self_pairs = len(geom.collisionPairs)
+        self._add_obstacles(n_robot)
+        labels = [self._link_of(k) for k in range(n_robot)] + scene.labels()
+        #: the checked pairs' names, ``"A / B"``, in :attr:`CollisionResult.pair_names`' order
+        self.pair_names = tuple(f"{labels[p.first]} / {labels[p.second]}" for p in geom.collisionPairs)
+        self.data = model.createData()
+        self.geometry_data = geom.createData()
+        for request in [*self.geometry_data.collisionRequests, *self.geometry_data.distanceRequests]:
+            request.gjk_tolerance = request.epa_tolerance = GJK_TOLERANCE
+
+    @classmethod
+    def for_robot(cls, robot: UrdfChain, scene: Scene | None = None, **kwargs) -> CollisionChecker:
+        """The checker of a URDF robot (``rk.robot_from_urdf``), in its joint order."""
+        if not isinstance(robot, UrdfChain):
+            raise InvalidInputError(f"robot: expected a URDF chain (rk.robot_from_urdf without "
+                                    f"mobile=True), got {type(robot).__name__}")
+        if robot.base_link is not None:
+            raise InvalidInputError(f"robot: its base is {robot.base_link!r}, not the URDF's root; "
+                                    "scenes are given in the root's frame")
+        return cls(robot.path, scene, joint_names=robot.joint_names, **kwargs)
+
+    # -- set-up ---------------------------------------------------------------------
+    def _joint_order(self, joint_names, end_link) -> tuple[str, ...]:
+        model = self.model
+        if joint_names is not None and end_link is not None:
+            raise InvalidInputError("give joint_names or end_link, not both")
+        if end_link is not None:
+            return tuple(robot_from_urdf(self.urdf, end_link).joint_names)
+        if joint_names is None:
+            return tuple(model.names[j] for j in range(1, model.njoints) if model.joints[j].nv == 1)
+        if isinstance(joint_names, str) or not all(isinstance(n, str) for n in joint_names):
+            raise InvalidInputError(f"joint_names: expected a list of joint names, got {joint_names!r}")
+        names = tuple(joint_names)
+        if len(set(names)) != len(names):
+            raise InvalidInputError(f"joint_names: a name appears twice in {list(names)}")
+        return names
+
+    def _joint_id(self, name: str) -> int:
+        model = self.model
+        valid = [model.names[j] for j in range(1, model.njoints) if model.joints[j].nv == 1]
+        if name not in valid:
+            raise UnknownNameError("one-degree-of-freedom joint", name, valid)
+        return model.getJointId(name)
+
+    def _joint_map(self, held: Mapping[str, float]) -> tuple[list[tuple[int, int, bool]], np.ndarray]:
+        """``([(column of q, index in Pinocchio's q, is (cos, sin)), ...], the full q's other
+        values)``."""
+        pin, model = _pin(), self.model
+        base = pin.neutral(model).copy()
+        lo, hi = model.lowerPositionLimit, model.upperPositionLimit
+        for j in range(1, model.njoints):  # neutral, clamped into finite limits
+            jm = model.joints[j]
+            if jm.nq == 1 and math.isfinite(lo[jm.idx_q]) and math.isfinite(hi[jm.idx_q]):
+                base[jm.idx_q] = min(max(base[jm.idx_q], lo[jm.idx_q]), hi[jm.idx_q])
+        columns = []
+        for k, name in enumerate(self.joint_names):
+            jm = model.joints[self._joint_id(name)]
+            columns.append((k, jm.idx_q, jm.nq == 2))  # nq 2: a continuous joint as (cos, sin)
+        if not isinstance(held, Mapping):
+            raise InvalidInputError(f"held: expected a mapping joint name → value, got {held!r}")
+        for name, value in held.items():
+            if name in self.joint_names:
+                raise InvalidInputError(f"held: {name!r} is one of q's joints, not a held one")
+            jm = model.joints[self._joint_id(name)]
+            if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+                raise InvalidInputError(f"held: {name!r}: expected a finite number, got {value!r}")
+            if jm.nq == 2:
+                base[jm.idx_q:jm.idx_q + 2] = math.cos(value), math.sin(value)
+            else:
+                base[jm.idx_q] = float(value)
+        return columns, base
+
+    def _link_of(self, k: int) -> str:
+        go = self.geometry_model.geometryObjects[k]
+        return self.model.frames[go.parentFrame].name
+
+    def _robot_geometries(self) -> dict[str, tuple[LinkGeometry, ...]]:
+        """Describe (and, with ``convex``, replace by hulls) the robot's collision geometries."""
+        coal, model, out = _coal(), self.model, {}
+        for go in self.geometry_model.geometryObjects:
+            frame = model.frames[go.parentFrame]
+            # go.placement is in its joint's frame; the link's frame sits at frame.placement there
+            in_link = torch.from_numpy((frame.placement.inverse() * go.placement).homogeneous.copy())
+            g, kind, vertices, excess = go.geometry, type(go.geometry).__name__, None, 0.0
+            size = radius = length = None
+            if isinstance(g, coal.BVHModelBase):
+                if self.convex:
+                    g.buildConvexHull(True, "Qt")  # keep the hull's triangles: its volume
+                    hull = g.convex
+                    excess = float(hull.computeVolume() / g.computeVolume() - 1.0)
+                    go.geometry, g, kind = hull, hull, "convex"
+                    vertices = np.asarray(hull.points())
+                else:
+                    kind, vertices = "mesh", np.asarray(g.vertices())
+            elif isinstance(g, coal.ConvexBase):
+                kind, vertices = "convex", np.asarray(g.points())
+            elif isinstance(g, coal.Box):
+                kind, size = "box", torch.from_numpy(2.0 * np.asarray(g.halfSide))
+            elif isinstance(g, coal.Sphere):
+                kind, radius = "sphere", float(g.radius)
+            elif isinstance(g, coal.Capsule | coal.Cylinder):
+                kind = "capsule" if isinstance(g, coal.Capsule) else "cylinder"
+                radius, length = float(g.radius), 2.0 * float(g.halfLength)
+            if vertices is not None:
+                vertices = torch.from_numpy(np.array(vertices, dtype=np.float64).reshape(-1, 3))
+            out.setdefault(frame.name, []).append(LinkGeometry(
+                frame.name, go.name, kind, in_link, vertices, size, radius, length, excess, g))
+        return {link: tuple(gs) for link, gs in out.items()}
+
+    def _adjacent_links(self) -> set[frozenset[str]]:
+        """Pairs of links one URDF joint apart, from Pinocchio's frames (each link's frame hangs
+        from its joint's frame, which hangs from the parent link's frame)."""
+        pin, frames = _pin(), self.model.frames
+        body, joints = pin.FrameType.BODY, (pin.FrameType.JOINT, pin.FrameType.FIXED_JOINT)
+        out = set()
+        for i, f in enumerate(frames):
+            if f.type != body or f.parentFrame == i:
+                continue
+            j = frames[f.parentFrame]
+            parent = frames[j.parentFrame]
+            if j.type in joints and parent.type == body and parent.name != f.name:
+                out.add(frozenset((parent.name, f.name)))
+        return out
+
+    def _self_pairs(self, srdf) -> Path | None:
+        """Add the self-collision pairs, then drop the SRDF's; returns the SRDF used."""
+        pin, geom = _pin(), self.geometry_model
+        adjacent = self._adjacent_links()
+        objs = geom.geometryObjects
+        for a in range(geom.ngeoms):
+            for b in range(a + 1, geom.ngeoms):
+                if objs[a].parentJoint == objs[b].parentJoint:
+                    continue  # the same moving body: their relative pose never changes
+                if frozenset((self._link_of(a), self._link_of(b))) in adjacent:
+                    continue
+                geom.addCollisionPair(pin.CollisionPair(a, b))
+        if isinstance(srdf, str) and srdf == "auto":
+            srdf = default_srdf(self.urdf)
+        if srdf is None:
+            return None
+        path = resolve_urdf(srdf)
+        if not path.is_file():
+            raise InvalidInputError(f"SRDF file {path} does not exist")
+        if path.suffix.lower() != ".srdf":
+            raise InvalidInputError(f"SRDF file {path}: expected a .srdf file")
+        try:
+            pin.removeCollisionPairs(self.model, geom, str(path), False)
+        except Exception as exc:  # noqa: BLE001 - a parser failure means a bad file
+            raise InvalidInputError(f"{path} is not a readable SRDF ({type(exc).__name__}: {exc})"
+                                    ) from None
+        return path
+
+    def _add_obstacles(self, n_robot: int) -> None:
+        pin, geom = _pin(), self.geometry_model
+        for i, obstacle in enumerate(self.scene):
+            T = np.array(obstacle.pose)
+            U, _, Vt = np.linalg.svd(T[:3, :3])  # the nearest rotation (the pose is rigid to 1e-4)
+            placement = pin.SE3(U @ Vt, T[:3, 3])
+            k = geom.addGeometryObject(pin.GeometryObject(obstacle.label(i), 0, 0, placement,
+                                                          obstacle_shape(obstacle)))
+            for a in range(n_robot):
+                geom.addCollisionPair(pin.CollisionPair(a, k))
+
+    # -- what the next steps use -----------------------------------------------------
+    @property
+    def dof(self) -> int:
+        """Number of columns of ``q``."""
+        return len(self.joint_names)
+
+    @property
+    def link_geometries(self) -> dict[str, tuple[LinkGeometry, ...]]:
+        """The robot's collision geometries by link (in the model's order), each with its
+        placement in the link's frame (:class:`LinkGeometry`)."""
+        return dict(self._link_geometries)
+
+    def full_configuration(self, q) -> np.ndarray:
+        """``q (n, dof)`` in robkinet's order → Pinocchio's configurations ``(n, model.nq)``
+        (float64), the other joints held (see the class's docstring)."""
+        q = self._validated(q)
+        Q = np.tile(self._base_q, (len(q), 1))
+        for k, idx, cos_sin in self._columns:
+            if cos_sin:
+                Q[:, idx], Q[:, idx + 1] = np.cos(q[:, k]), np.sin(q[:, k])
+            else:
+                Q[:, idx] = q[:, k]
+        return Q
+
+    def link_poses(self, q) -> dict[str, torch.Tensor]:
+        """The base-frame pose ``(n, 4, 4)`` float64 of each link that has collision geometry,
+        at ``q (n, dof)`` (Pinocchio's forward kinematics; not differentiable)."""
+        pin, model, data = _pin(), self.model, self.data
+        Q = self.full_configuration(q)
+        ids = {link: model.getFrameId(link) for link in self._link_geometries}
+        out = {link: np.empty((len(Q), 4, 4)) for link in ids}
+        for r, row in enumerate(Q):
+            pin.framesForwardKinematics(model, data, row)
+            for link, fid in ids.items():
+                out[link][r] = data.oMf[fid].homogeneous
+        return {link: torch.from_numpy(T) for link, T in out.items()}
+
+    # -- the check ------------------------------------------------------------------
+    def _validated(self, q) -> np.ndarray:
+        t = check_trailing(q, "q", (self.dof,))
+        if t.dim() != 2:
+            raise InvalidInputError(f"q: expected shape (n, {self.dof}), got {tuple(t.shape)}")
+        return t.detach().to(device="cpu", dtype=torch.float64).numpy()
+
+    def check(self, q, distances: bool = True, all_pairs: bool = False) -> CollisionResult:
+        """Check ``q (n, dof)`` (robkinet's joint order; any float dtype or device, computed in
+        float64) for collisions: ``pin.computeCollisions`` per row and, with ``distances``
+        (default), ``pin.computeDistances`` for the signed distances; ``all_pairs`` also
+        returns every pair's distance. Joint limits are not checked.
+
+        Raises :class:`~robkinet.errors.InvalidInputError` on a wrong shape or NaN/inf.
+        """
+        pin = _pin()
+        Q = self.full_configuration(q)
+        n, P = len(Q), len(self.pair_names)
+        model, data, geom, gdata = self.model, self.data, self.geometry_model, self.geometry_data
+        free = np.ones(n, dtype=bool)
+        mind = np.full(n, math.inf if distances else math.nan)
+        worst = [""] * n
+        table = np.full((n, P), math.nan) if all_pairs else None
+        results = gdata.collisionResults
+        for r, row in enumerate(Q):
+            # stop at the first colliding pair: only whether there is one is used
+            collided = pin.computeCollisions(model, data, geom, gdata, row, True)
+            free[r] = not collided
+            if distances or all_pairs:
+                k = pin.computeDistances(model, data, geom, gdata, row)
+                if P:
+                    mind[r] = gdata.distanceResults[k].min_distance
+                    worst[r] = self.pair_names[k]
+                if all_pairs:
+                    table[r] = [d.min_distance for d in gdata.distanceResults]
+            elif collided:  # stopped at the first colliding pair: find it
+                worst[r] = next(self.pair_names[p] for p in range(P) if results[p].isCollision())
+        mind_t = torch.from_numpy(mind)
+        return CollisionResult(torch.from_numpy(free), mind_t, worst, (-mind_t).clamp(min=0.0),
+                               None if table is None else torch.from_numpy(table), self.pair_names)
+
+    def __repr__(self) -> str:
+        return (f"CollisionChecker({self.urdf.name}, dof={self.dof}, {len(self.scene)} obstacles, "
+                f"{self.n_self_pairs} self pairs + {len(self.pair_names) - self.n_self_pairs} "
+                f"obstacle pairs, srdf={self.srdf.name if self.srdf else None})")
