@@ -10,6 +10,7 @@ The public contract: :func:`robot` (chains with ``forward``, ``jacobian``, ``joi
 from __future__ import annotations
 
 from ._version import __version__
+from .collision import Obstacle, Scene
 from .config import TrainConfig
 from .errors import (
     CheckpointError,
@@ -22,7 +23,7 @@ from .kinematics.urdf import robot_from_urdf
 from .methods import Sampler, make_sampler
 from .pretrained import pretrained
 from .robots import robot
-from .scenarios import CheckResult, Scenario, scenario
+from .scenarios import CheckResult, ReachScenario, Scenario, scenario
 from .training import evaluate, fit, load_run
 
 __all__ = [
@@ -39,7 +40,10 @@ __all__ = [
     "robot",
     "robot_from_urdf",
     "CheckResult",
+    "ReachScenario",
     "Scenario",
+    "Obstacle",
+    "Scene",
     "scenario",
     "evaluate",
     "fit",

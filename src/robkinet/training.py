@@ -323,7 +323,7 @@ def load_run(run_dir: str | Path, device: str = "cpu"):
         weights = state["model"] if "model" in state else state["sampler"]
     except (KeyError, TypeError) as exc:
         raise CheckpointError(f"{path} lacks the expected entries ({exc})") from None
-    sampler = make_sampler(config.method).setup(make_scenario(config.scenario), config)
+    sampler = make_sampler(config.method).setup(make_scenario(config.scenario, base_dir=run), config)
     try:
         sampler.load_state_dict(weights)
     except (RuntimeError, KeyError) as exc:

@@ -19,9 +19,11 @@ SCENARIOS = {"planar2": Planar2, "ammr-dc": AmmrDC, "ammr-wbc": AmmrWBC}
 SCENARIO_NAMES = tuple(SCENARIOS)
 
 
-def scenario(name: str) -> Scenario:
-    """A named scenario: ``"planar2"``, ``"ammr-dc"`` or ``"ammr-wbc"``, or a URDF robot's
-    ``"urdf:PATH#END_LINK[#base=LINK][#mobile]"`` (:func:`urdf_spec`). Each call builds a new one."""
+def scenario(name: str, base_dir=None) -> Scenario:
+    """A named scenario (:data:`SCENARIOS`: ``"planar2"``, ``"ammr-dc"``, ``"ammr-wbc"``, ...), or a
+    URDF robot's ``"urdf:PATH#END_LINK[#base=LINK][#mobile][#collide][#scene=FILE]"``
+    (:func:`urdf_spec`; a relative scene file is looked up in ``base_dir``). Each call builds a
+    new one."""
     if isinstance(name, str) and name.startswith(URDF_PREFIX):
-        return urdf_scenario(name)
+        return urdf_scenario(name, base_dir)
     return lookup("scenario", SCENARIOS, name)()

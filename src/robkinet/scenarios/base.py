@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import final
 
 import torch
@@ -39,6 +39,11 @@ class CheckResult:
         in_limits: ``(n,)`` bool — the configuration is inside the output space's limits.
         position_tolerance: metres allowed for ``ok``.
         rotation_tolerance: radians allowed for ``ok``, or ``None`` when orientation is free.
+        collision_free: ``(n,)`` bool — no self-collision and no contact with the scene's
+            obstacles (exact check), or ``None`` for a scenario without a collision model;
+            ``ok`` requires it where it is given.
+        collision_pair: per pair, the closest (or colliding) pair of bodies, ``"A / B"``.
+        collision_depth: ``(n,)`` metres of penetration of that pair (0 when free).
     """
 
     ok: torch.Tensor
@@ -47,6 +52,17 @@ class CheckResult:
     in_limits: torch.Tensor
     position_tolerance: float
     rotation_tolerance: float | None
+    collision_free: torch.Tensor | None = None
+    collision_pair: tuple[str, ...] | None = None
+    collision_depth: torch.Tensor | None = None
+
+    def with_collisions(self, collision) -> CheckResult:
+        """This result with an exact collision check's (``collision_free``, ``pair``,
+        ``depth`` of a :class:`~robkinet.collision.CollisionResult`) folded into ``ok``."""
+        free = collision.collision_free.to(self.ok.device)
+        return replace(self, ok=self.ok & free, collision_free=free,
+                       collision_pair=tuple(collision.pair),
+                       collision_depth=collision.depth.to(self.position_error))
 
     @property
     def accuracy(self) -> float:
@@ -68,6 +84,9 @@ class CheckResult:
                                f"{torch.rad2deg(torch.tensor(self.rotation_tolerance)):.3g} deg")
             if not bool(self.in_limits[i]):
                 why.append("outside the joint limits")
+            if self.collision_free is not None and not bool(self.collision_free[i]):
+                why.append(f"collision {self.collision_pair[i]} "
+                           f"({float(self.collision_depth[i]) * 1e3:.3g} mm deep)")
             out.append("; ".join(why) if why else "ok")
         return out
 
@@ -98,6 +117,9 @@ class Scenario(ABC):
     position_tolerance: float = 1e-3
     #: radians allowed for orientation, ``None`` when orientation is not constrained
     rotation_tolerance: float | None = None
+    #: the exact collision check of the robot's whole configuration (``check(q) ->``
+    #: :class:`~robkinet.collision.CollisionResult`), or ``None``: no collision model
+    collision = None
 
     def __init__(self, robot: Chain, output_names: tuple[str, ...], lower: torch.Tensor,
                  upper: torch.Tensor, periodic: tuple[bool, ...], home=None,
@@ -246,10 +268,15 @@ class Scenario(ABC):
         """
         configs, targets = self._pairs(configs, targets, torch.float64)
         with torch.no_grad():
-            return self.check_unchecked(configs, targets)
+            res = self.check_unchecked(configs, targets)
+            if self.collision is not None:
+                res = res.with_collisions(self.collision.check(
+                    self.full_configuration(configs, targets)))
+            return res
 
     def check_unchecked(self, configs: torch.Tensor, targets: torch.Tensor) -> CheckResult:
-        """:meth:`check` without validation or ``no_grad``. It must report the errors
+        """:meth:`check` without validation, ``no_grad`` or the collision check (which
+        :meth:`check` adds where :attr:`collision` is set). It must report the errors
         :meth:`task_error_unchecked` gives: ranking scores answers by :meth:`loss_from_errors`
         of the check's errors instead of redoing the kinematics."""
         pos, rot = self.task_error_unchecked(configs, targets)

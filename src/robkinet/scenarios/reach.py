@@ -8,7 +8,10 @@ range, about its mid-range and clamped into its limits (``TrainConfig.angular``)
 
 URDF scenarios are named by a spec string that :func:`robkinet.scenarios.scenario` (and so
 ``load_run``, ``robkinet evaluate`` and ``robkinet sample``) rebuilds them from:
-``"urdf:PATH#END_LINK"`` plus optional ``#base=LINK`` and ``#mobile`` (see :func:`urdf_spec`).
+``"urdf:PATH#END_LINK"`` plus optional ``#base=LINK``, ``#mobile``, ``#collide`` (exact
+self-collision check) and ``#scene=FILE`` (obstacles, a :class:`~robkinet.collision.Scene`
+JSON file; implies ``#collide``) — see :func:`urdf_spec`. With collisions, targets are FK of
+collision-free configurations and ``ok`` requires the answer to be collision-free.
 """
 
 from __future__ import annotations
@@ -45,9 +48,14 @@ class ReachScenario(Scenario):
     position_tolerance = 1e-3
     rotation_tolerance = math.radians(1.0)
 
-    def __init__(self, chain: Chain, name: str | None = None):
+    def __init__(self, chain: Chain, name: str | None = None, scene=None, collide: bool = False):
         if not isinstance(chain, Chain):
             raise InvalidInputError(f"chain: expected a robkinet Chain, got {type(chain).__name__}")
+        if scene is not None or collide:
+            from ..collision import CollisionChecker
+
+            #: the exact self- and scene-collision check (see :class:`Scenario`)
+            self.collision = CollisionChecker.for_robot(chain, scene)
         lo, hi = chain.joint_limits
         periodic = tuple(bool(a <= -math.pi + 1e-6 and b >= math.pi - 1e-6)
                          for a, b in zip(lo.tolist(), hi.tolist(), strict=True))
@@ -86,8 +94,15 @@ class ReachScenario(Scenario):
         return torch.stack(chosen[:k])
 
     def _sample_labelled(self, n, generator):
-        u = torch.rand(n, self.out_dim, generator=generator, dtype=torch.float64)
-        q = self.lower + (self.upper - self.lower) * u
+        """FK of configurations uniform within the limits; with collisions, only of those the
+        exact check finds collision-free (drawn until ``n`` are)."""
+        q = torch.empty(0, self.out_dim, dtype=torch.float64)
+        while len(q) < n:
+            u = torch.rand(n - len(q), self.out_dim, generator=generator, dtype=torch.float64)
+            draw = self.lower + (self.upper - self.lower) * u
+            if self.collision is not None:
+                draw = draw[self.collision.check(draw, distances=False).collision_free]
+            q = torch.cat([q, draw])
         with torch.no_grad():
             return self.robot.forward_unchecked(q), q
 
@@ -107,37 +122,49 @@ class ReachScenario(Scenario):
 
 
 def urdf_spec(path: str | Path, end_link: str, base_link: str | None = None,
-              mobile: bool = False) -> str:
-    """The scenario name of a URDF robot: ``"urdf:/abs/path.urdf#END[#base=BASE][#mobile]"``
-    (a file of example-robot-data may be named ``example-robot-data:RELATIVE/PATH.urdf``, which
-    stays as it is, so the name works on any machine with the package)."""
+              mobile: bool = False, collide: bool = False, scene: str | Path | None = None) -> str:
+    """The scenario name of a URDF robot:
+    ``"urdf:/abs/path.urdf#END[#base=BASE][#mobile][#collide][#scene=FILE]"`` (a file of
+    example-robot-data may be named ``example-robot-data:RELATIVE/PATH.urdf``, which stays as it
+    is, so the name works on any machine with the package). ``scene`` is a
+    :class:`~robkinet.collision.Scene` JSON file; a relative one is found relative to the run
+    directory when the scenario is rebuilt from a run (``load_run``), else to the working
+    directory."""
     if not end_link or "#" in end_link or (base_link and "#" in base_link):
         raise InvalidInputError("URDF link names must be non-empty and contain no '#'")
     from ..kinematics.urdf import EXAMPLE_PREFIX
 
     if not str(path).startswith(EXAMPLE_PREFIX):  # a package file keeps its portable name
         path = Path(path).expanduser().resolve()
-    if "#" in str(path):
-        raise InvalidInputError(f"URDF path must not contain '#': {path}")
+    for what, value in (("URDF path", path), ("scene path", scene)):
+        if value is not None and "#" in str(value):
+            raise InvalidInputError(f"{what} must not contain '#': {value}")
     return (f"{URDF_PREFIX}{path}#{end_link}" + (f"#base={base_link}" if base_link else "")
-            + ("#mobile" if mobile else ""))
+            + ("#mobile" if mobile else "") + ("#collide" if collide and scene is None else "")
+            + (f"#scene={scene}" if scene is not None else ""))
 
 
-def urdf_scenario(spec: str) -> ReachScenario:
-    """The :class:`ReachScenario` of a URDF robot from its spec (see :func:`urdf_spec`)."""
+def urdf_scenario(spec: str, base_dir: str | Path | None = None) -> ReachScenario:
+    """The :class:`ReachScenario` of a URDF robot from its spec (see :func:`urdf_spec`); a
+    relative scene file is looked up in ``base_dir`` (default: the working directory)."""
+    from ..collision import Scene
     from ..kinematics.urdf import robot_from_urdf
 
     parts = spec[len(URDF_PREFIX):].split("#") if spec.startswith(URDF_PREFIX) else []
     if len(parts) < 2 or not parts[0] or not parts[1]:
         raise InvalidInputError(f"URDF scenario {spec!r}: expected 'urdf:PATH#END_LINK"
-                                "[#base=LINK][#mobile]'")
-    base, mobile = None, False
+                                "[#base=LINK][#mobile][#collide][#scene=FILE]'")
+    base, mobile, collide, scene = None, False, False, None
     for opt in parts[2:]:
-        if opt == "mobile":
-            mobile = True
+        if opt in ("mobile", "collide"):
+            mobile, collide = mobile or opt == "mobile", collide or opt == "collide"
         elif opt.startswith("base="):
             base = opt[len("base="):]
+        elif opt.startswith("scene="):
+            file = Path(opt[len("scene="):]).expanduser()
+            scene = Scene.from_json(file if file.is_absolute() else Path(base_dir or ".") / file)
         else:
             raise InvalidInputError(f"URDF scenario {spec!r}: unknown option {opt!r} "
-                                    "(valid: base=LINK, mobile)")
-    return ReachScenario(robot_from_urdf(parts[0], parts[1], base, mobile=mobile), name=spec)
+                                    "(valid: base=LINK, mobile, collide, scene=FILE)")
+    return ReachScenario(robot_from_urdf(parts[0], parts[1], base, mobile=mobile), name=spec,
+                         scene=scene, collide=collide)
