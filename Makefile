@@ -15,7 +15,7 @@ $(VENV)/.stamp-base: pyproject.toml
 	touch $@
 
 $(VENV)/.stamp-dev: $(VENV)/.stamp-base
-	$(PY) -m pip install -q -e ".[dev,plot,rl,export,urdf,tune]"
+	$(PY) -m pip install -q -e ".[dev,plot,rl,export,urdf,tune,view]"
 	touch $@
 
 venv: $(VENV)/.stamp-base
@@ -32,3 +32,12 @@ lint: $(VENV)/.stamp-dev
 
 clean:
 	rm -rf $(VENV) runs
+
+# the interactive page (docs/view.md): the Panda on http://127.0.0.1:8080, Ctrl-C stops it
+.PHONY: view
+$(VENV)/.stamp-view: $(VENV)/.stamp-base
+	$(PY) -m pip install -q -e ".[urdf,view]"
+	touch $@
+
+view: $(VENV)/.stamp-view
+	$(VENV)/bin/robkinet view --pretrained panda

@@ -2,7 +2,7 @@ import pytest
 
 from robkinet.cli import main
 
-VERBS = ["train", "evaluate", "sample", "reproduce", "tune", "demo", "export"]
+VERBS = ["train", "evaluate", "sample", "reproduce", "tune", "demo", "export", "view"]
 
 
 @pytest.mark.parametrize("verb", VERBS)

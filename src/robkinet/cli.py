@@ -1,5 +1,5 @@
-"""Command line: ``robkinet train | evaluate | sample | reproduce | tune | demo | export`` (each with
-``--help``).
+"""Command line: ``robkinet train | evaluate | sample | reproduce | tune | demo | export | view`` (each
+with ``--help``).
 
 Errors a user can cause are printed as one line (``robkinet: error: …``) with exit status 2.
 """
@@ -192,6 +192,17 @@ def cmd_export(args) -> int:
     return 0
 
 
+def cmd_view(args) -> int:
+    try:
+        from .view import load_sampler, serve
+
+        sampler = load_sampler(args.pretrained, args.run, args.urdf, args.end_link, args.device)
+        return serve(sampler, args.host, args.port)
+    except KeyboardInterrupt:
+        print("robkinet view: interrupted", file=sys.stderr)
+        return 130
+
+
 # -- parser ----------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="robkinet", description=(
@@ -205,6 +216,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_tune(sub)
     _add_demo(sub)
     _add_export(sub)
+    _add_view(sub)
     return p
 
 
@@ -328,6 +340,28 @@ def _add_export(sub) -> None:
     x.add_argument("--format", required=True, choices=["onnx", "torchscript"], help="file format")
     x.add_argument("--out", help="output file [RUN_DIR/model.onnx or RUN_DIR/model.torchscript.pt]")
     x.set_defaults(fn=cmd_export)
+
+
+def _add_view(sub) -> None:
+    v = sub.add_parser("view", help="a browser page: drag a target, the robot follows (needs robkinet[view])",
+                       description="Serve an interactive 3-D page (viser) on --host:--port: drag or "
+                       "turn the gizmo and the sampler answers; a multi-head network's alternatives "
+                       "are translucent ghosts labelled ok/failed with their errors. Controls: "
+                       "refinement on/off, number of alternatives, a random reachable target. "
+                       "Ctrl-C stops it.")
+    src = v.add_mutually_exclusive_group(required=True)
+    src.add_argument("--pretrained", metavar="NAME", help="a shipped sampler: "
+                     f"{', '.join(PRETRAINED_NAMES)} (a URDF robot's needs the urdf extra)")
+    src.add_argument("--run", metavar="DIR", help="a run directory")
+    src.add_argument("--urdf", metavar="FILE", help="a URDF robot without a trained sampler: "
+                     "random sampling plus refinement (with --end-link; FILE may be "
+                     "example-robot-data:RELATIVE/PATH)")
+    v.add_argument("--end-link", metavar="NAME", help="end-effector link of the --urdf chain")
+    v.add_argument("--host", default="127.0.0.1", help="address to serve on [127.0.0.1]")
+    v.add_argument("--port", type=int, default=8080, help="port to serve on; the next free one if "
+                   "taken [8080]")
+    v.add_argument("--device", default="cpu", help="torch device [cpu]")
+    v.set_defaults(fn=cmd_view)
 
 
 def _out_of_memory(exc: BaseException) -> bool:
