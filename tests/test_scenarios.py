@@ -82,7 +82,7 @@ def test_check_rejects_bad_input(scn, configs, targets, match):
 
 
 def test_unknown_scenario_lists_valid_names():
-    with pytest.raises(rk.UnknownNameError, match="valid: ammr-dc, ammr-wbc, planar2"):
+    with pytest.raises(rk.UnknownNameError, match="valid: ammr-dc, ammr-wbc, panda-shelf, planar2"):
         rk.scenario("planar3")
 
 

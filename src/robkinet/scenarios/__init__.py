@@ -7,15 +7,16 @@ from .ammr import AmmrDC, AmmrWBC
 from .base import HELD_OUT_SEED, ROT_WEIGHT, CheckResult, Scenario
 from .planar2 import Planar2
 from .reach import URDF_PREFIX, ReachScenario, urdf_scenario, urdf_spec
+from .shelf import PandaShelf
 from .workstation import Workstation
 
 __all__ = ["CheckResult", "Scenario", "Planar2", "AmmrDC", "AmmrWBC", "Workstation", "scenario",
-           "SCENARIOS", "SCENARIO_NAMES", "ReachScenario", "urdf_spec", "HELD_OUT_SEED", "ROT_WEIGHT"]
+           "SCENARIOS", "SCENARIO_NAMES", "ReachScenario", "PandaShelf", "urdf_spec", "HELD_OUT_SEED", "ROT_WEIGHT"]
 
 #: name → class of every named scenario: the single source of scenario names (the CLI, the
 #: tables and the tests' parametrisation read it). A new scenario is its own file plus one line
 #: here; a URDF robot needs none (``"urdf:..."`` names, :func:`urdf_spec`).
-SCENARIOS = {"planar2": Planar2, "ammr-dc": AmmrDC, "ammr-wbc": AmmrWBC}
+SCENARIOS = {"planar2": Planar2, "ammr-dc": AmmrDC, "ammr-wbc": AmmrWBC, "panda-shelf": PandaShelf}
 SCENARIO_NAMES = tuple(SCENARIOS)
 
 

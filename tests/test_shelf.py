@@ -1,0 +1,48 @@
+"""The panda-shelf scenario: its shelf, its targets and its collision-aware check."""
+
+import math
+
+import pytest
+import torch
+
+pytest.importorskip("pinocchio")
+pytest.importorskip("pytorch_kinematics")
+
+import robkinet as rk  # noqa: E402
+from robkinet.scenarios import shelf  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def scn():
+    return rk.scenario("panda-shelf")
+
+
+def test_the_shelf_is_3_by_2_boxes_thick_enough_and_away_from_the_base():
+    scene = shelf.shelf_scene()
+    assert all(o.type == "box" for o in scene)
+    assert len(scene) == (shelf.ROWS + 1) + (shelf.COLUMNS + 1) + 1  # boards + back wall
+    assert min(min(o.size) for o in scene) >= 0.01
+    near = min(o.matrix()[0, 3] - o.size[0] / 2 for o in scene)
+    assert near >= 0.3 - 1e-12
+
+
+def test_targets_are_inside_cells_pointing_in_and_their_labels_pass(scn):
+    T, q = scn.sample_labelled(300, seed=5, dtype=torch.float64)
+    assert bool(shelf.in_a_cell(T[:, :3, 3]).all())
+    assert bool((T[:, 0, 2] >= math.cos(shelf.APPROACH_CONE) - 1e-12).all())  # hand z towards +x
+    res = scn.check(q, T)
+    assert bool(res.ok.all()) and bool(res.collision_free.all())
+    # the same draw is the same targets
+    assert torch.equal(T, scn.sample_targets(300, seed=5, dtype=torch.float64))
+
+
+def test_a_configuration_through_a_board_fails_with_the_board_named(scn):
+    T, q = scn.sample_labelled(50, seed=6, dtype=torch.float64)
+    # push each arm out towards the back wall until it collides: the check names an obstacle
+    moved = q.clone()
+    moved[:, 1] += 0.6  # shoulder forward and down
+    res = scn.check(moved, scn.robot.forward(moved))
+    hit = ~res.collision_free
+    assert bool(hit.any())
+    assert all("obstacle" in r or "panda_" in r for r in [res.reasons()[i] for i in hit.nonzero().flatten()])
+    assert not bool(res.ok[hit].any())
