@@ -1,12 +1,24 @@
 """Collision checking: obstacle scenes (:class:`Scene` of box, sphere, capsule and cylinder
 :class:`Obstacle`\\ s, JSON in and out) and the exact checker of a URDF robot against itself and
-a scene (:class:`CollisionChecker`, Pinocchio + coal: ``pip install pin``).
+a scene (:class:`CollisionChecker`, Pinocchio + coal: ``pip install pin``), and the sphere model
+of a robot for a differentiable collision cost (:class:`SphereModel`, spheres fitted to the
+checker's geometries by :func:`fit_robot_spheres`; torch only once built).
 
-Pinocchio is imported only when a checker is built, so scenes need nothing beyond robkinet.
+Pinocchio and coal are imported only when a checker is built (coal also when spheres are fitted to
+a mesh or a capsule), so scenes and sphere models need nothing beyond robkinet.
 """
 
 from .checker import CollisionChecker, CollisionResult, LinkGeometry, default_srdf, obstacle_shape
 from .scene import OBSTACLE_FIELDS, Obstacle, Scene
+from .spheres import (
+    LinkSpheres,
+    SphereModel,
+    agreement,
+    fit_robot_spheres,
+    fit_spheres,
+    near_obstacles,
+    surface_points,
+)
 
 __all__ = [
     "CollisionChecker",
@@ -17,4 +29,11 @@ __all__ = [
     "OBSTACLE_FIELDS",
     "Obstacle",
     "Scene",
+    "LinkSpheres",
+    "SphereModel",
+    "agreement",
+    "fit_robot_spheres",
+    "fit_spheres",
+    "near_obstacles",
+    "surface_points",
 ]

@@ -11,7 +11,8 @@ from .shelf import PandaShelf
 from .workstation import Workstation
 
 __all__ = ["CheckResult", "Scenario", "Planar2", "AmmrDC", "AmmrWBC", "Workstation", "scenario",
-           "SCENARIOS", "SCENARIO_NAMES", "ReachScenario", "PandaShelf", "urdf_spec", "HELD_OUT_SEED", "ROT_WEIGHT"]
+           "SCENARIOS", "SCENARIO_NAMES", "ReachScenario", "PandaShelf", "urdf_spec", "HELD_OUT_SEED",
+           "ROT_WEIGHT"]
 
 #: name → class of every named scenario: the single source of scenario names (the CLI, the
 #: tables and the tests' parametrisation read it). A new scenario is its own file plus one line
