@@ -46,3 +46,18 @@ def test_a_configuration_through_a_board_fails_with_the_board_named(scn):
     assert bool(hit.any())
     assert all("obstacle" in r or "panda_" in r for r in [res.reasons()[i] for i in hit.nonzero().flatten()])
     assert not bool(res.ok[hit].any())
+
+
+def test_the_training_loss_adds_the_sphere_cost_by_its_weight(scn):
+    T, q = scn.sample_labelled(20, seed=7, dtype=torch.float64)
+    through = q.clone()
+    through[:, 1] += 0.6  # into the shelf: a positive sphere cost
+    cost = scn.collision_cost_unchecked(through)
+    assert cost.shape == (20,) and bool((cost > 0).any())
+    cfg = rk.TrainConfig(scenario="panda-shelf", hidden=(8,), n_train=64, n_eval=8)
+    with_term = rk.make_sampler("robkinet").setup(scn, cfg)
+    without = rk.make_sampler("robkinet").setup(scn, cfg.replace(collision_weight=0.0))
+    batch = {"targets": T}
+    gap = with_term.pair_errors(through, batch) - without.pair_errors(through, batch)
+    assert torch.allclose(gap, cost)
+    assert rk.scenario("planar2").collision_cost_unchecked(torch.zeros(3, 2)) is None

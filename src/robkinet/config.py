@@ -45,6 +45,9 @@ class TrainConfig:
                     "with K of them")
     wta_share: float = _f(0.05, "with several heads: share of each target's loss spread evenly "
                           "over all heads (the rest goes to its best head)")
+    collision_weight: float = _f(1.0, "robkinet: weight of the sphere model's collision cost "
+                                 "(m of penetration below the margin per m of position error) "
+                                 "where the scenario has a collision model; 0 turns it off")
     loss: str = _f("tail", "task loss: distance | squared | huber | tail (see methods.robkinet.task_loss)")
     n_train: int = _f(30_000, "training targets")
     redraw_targets: bool = _f(False, "draw new training targets every epoch instead of a fixed set")
@@ -65,6 +68,9 @@ class TrainConfig:
         for name in ("warmup_epochs", "grad_pca", "threads", "lr_min", "weight_decay", "ddpg_noise"):
             if getattr(self, name) < 0:
                 raise InvalidInputError(f"{name}: expected >= 0, got {getattr(self, name)}")
+        if not (math.isfinite(self.collision_weight) and self.collision_weight >= 0):
+            raise InvalidInputError(f"collision_weight: expected a finite number >= 0, got "
+                                    f"{self.collision_weight}")
         if not 0 <= self.wta_share <= 1:
             raise InvalidInputError(f"wta_share: expected in [0, 1], got {self.wta_share}")
         if not 0 < self.ddpg_tau <= 1:

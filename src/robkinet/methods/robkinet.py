@@ -34,7 +34,12 @@ class RobKiNet(NetworkSampler):
     def pair_errors(self, configs, batch):
         # the unchecked hook: the targets were validated once per epoch (features), and the
         # network's answers are finite by construction; validating every step cost ~10 %
-        return self.scenario.loss_unchecked(configs, batch["targets"])
+        err = self.scenario.loss_unchecked(configs, batch["targets"])
+        if self.config.collision_weight:
+            cost = self.scenario.collision_cost_unchecked(configs)
+            if cost is not None:
+                err = err + self.config.collision_weight * cost
+        return err
 
     def reduce(self, err):
         return task_loss(err, self.config.loss, self.scenario.position_tolerance)

@@ -329,6 +329,12 @@ class Scenario(ABC):
         joints, as the AMMR's base is)."""
         return q[..., : self.out_dim]
 
+    def collision_cost_unchecked(self, configs: torch.Tensor) -> torch.Tensor | None:
+        """A differentiable collision cost ``(n,)`` (m) of ``configs (n, out_dim)`` that training
+        may add to the loss (``TrainConfig.collision_weight``), or ``None``: the scenario has no
+        differentiable collision model (default)."""
+        return None
+
     def project(self, q: torch.Tensor) -> torch.Tensor:
         """``q (n, robot.dof)`` moved into the scenario's constraints beyond the joint limits
         (refinement clamps those itself), unchecked. Default: unchanged."""

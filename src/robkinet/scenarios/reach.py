@@ -33,6 +33,9 @@ _REACH_SAMPLES = 4096
 #: a revolute joint with at least this range (radians) is answered as an angle, see
 #: :class:`~robkinet.nn.BoundedHead` (the Panda's ±166° joints are; its ±101° shoulder is not)
 ANGULAR_SPAN = 1.5 * math.pi
+#: the training cost keeps every collision sphere this far (m) from the obstacles and from the
+#: other links' spheres; the exact check asks only for no contact
+COLLISION_MARGIN = 0.01
 #: candidate start configurations the heads' homes are picked from (see ReachScenario.homes)
 _HOME_CANDIDATES = 4096
 
@@ -52,10 +55,12 @@ class ReachScenario(Scenario):
         if not isinstance(chain, Chain):
             raise InvalidInputError(f"chain: expected a robkinet Chain, got {type(chain).__name__}")
         if scene is not None or collide:
-            from ..collision import CollisionChecker
+            from ..collision import CollisionChecker, SphereModel
 
             #: the exact self- and scene-collision check (see :class:`Scenario`)
             self.collision = CollisionChecker.for_robot(chain, scene)
+            #: the differentiable sphere model of the same robot and scene (training's cost)
+            self.spheres = SphereModel(chain, self.collision)
         lo, hi = chain.joint_limits
         periodic = tuple(bool(a <= -math.pi + 1e-6 and b >= math.pi - 1e-6)
                          for a, b in zip(lo.tolist(), hi.tolist(), strict=True))
@@ -112,6 +117,12 @@ class ReachScenario(Scenario):
 
     def loss_from_errors(self, configs, position_error, rotation_error):
         return position_error + ROT_WEIGHT * rotation_error + self.limit_violation(configs)
+
+    def collision_cost_unchecked(self, configs):
+        """The sphere model's hinge cost at :data:`COLLISION_MARGIN` (None without collisions)."""
+        if self.collision is None:
+            return None
+        return self.spheres.collision_cost_unchecked(configs, COLLISION_MARGIN)
 
     def target_from_values(self, values):
         if len(values) not in (3, 6) or not all(math.isfinite(v) for v in values):
