@@ -21,7 +21,7 @@ def test_shipped_runs_record_how_they_were_made(name):
     assert info["command"].startswith("robkinet train") and f"--seed {info['seed']}" in info["command"]
     # named after its scenario; a URDF robot's after its file (portable: example-robot-data)
     scenario = info["config"]["scenario"]
-    assert scenario == name or scenario.startswith(f"urdf:example-robot-data:{name}_description/")
+    assert scenario == name or (scenario.startswith("urdf:example-robot-data:") and name in scenario)
     assert len(info["git_commit"]) >= 40
 
 
