@@ -64,7 +64,7 @@ class Arm:
 
 ARMS = {
     "panda": Arm("panda_description/urdf/panda.urdf", "panda_hand", "panda"),
-    "ur5": Arm("ur_description/urdf/ur5_robot.urdf", "tool0", None),
+    "ur5": Arm("ur_description/urdf/ur5_robot.urdf", "tool0", "ur5"),
     "ur10": Arm("ur_description/urdf/ur10_robot.urdf", "tool0", None),
 }
 
