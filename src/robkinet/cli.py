@@ -136,14 +136,19 @@ def cmd_reproduce(args) -> int:
         from .experiments.battery.report import cli_tasks
 
         return cli_tasks(args, out)
+    from .errors import InvalidInputError
     from .scenarios import scenario
 
     scenario(args.scenario)  # unknown names fail here, before any work
+    from_tune = Path(args.from_tune) if args.from_tune else None
+    if from_tune is not None and args.what not in ("table1", "table2"):
+        raise InvalidInputError("--from-tune feeds table1 and table2 only")
     if args.what == "table1":
         rows = comparison.table1(args.scenario, args.seeds, b, out, progress=not args.no_progress,
-                                 skip_after_miss=args.skip_after_miss)
+                                 skip_after_miss=args.skip_after_miss, from_tune=from_tune)
     elif args.what == "table2":
-        rows = comparison.table2(args.scenario, b, out, progress=not args.no_progress)
+        rows = comparison.table2(args.scenario, b, out, progress=not args.no_progress,
+                                 from_tune=from_tune)
     else:
         from .experiments.figures import make_figures
 
@@ -157,10 +162,10 @@ def cmd_reproduce(args) -> int:
 
 
 def cmd_tune(args) -> int:
-    from .experiments.tuning import BEST, TRIALS, run_search
+    from .experiments.tuning import BEST, METRICS, TRIALS, best_file, run_search
 
     res = run_search(args.scenario, args.method, args.budget, args.out, address=args.address,
-                     num_samples=args.num_samples, num_cpus=args.num_cpus, metric=args.metric,
+                     num_samples=args.num_samples, num_cpus=args.num_cpus, metric=args.select,
                      max_failures=args.max_failures, progress=not args.no_progress)
     print((res.out / f"{TRIALS}.md").read_text(), end="")
     if not res.complete:
@@ -171,8 +176,9 @@ def cmd_tune(args) -> int:
     if res.best is None:
         print(f"robkinet: error: every trial failed; see {res.out / TRIALS}.md", file=sys.stderr)
         return 1
-    print(f"wrote {res.out / TRIALS}.csv, .md and {res.out / BEST}; reproduce the winner with "
-          f"`robkinet train --config {res.out / BEST} --out DIR`")
+    others = ", ".join(best_file(m) for m in METRICS if m in res.best_by)
+    print(f"wrote {res.out / TRIALS}.csv, .md, {res.out / BEST} (the winner by {args.select}) and "
+          f"{others}; reproduce the winner with `robkinet train --config {res.out / BEST} --out DIR`")
     return 0
 
 
@@ -274,9 +280,12 @@ def _add_sample(sub) -> None:
 
 def _add_reproduce(sub) -> None:
     r = sub.add_parser("reproduce", help="the paper's tables and figures",
-                       description="Reproduce the paper's Table 1 (epochs to 98 %% DRP), Table 2 "
-                       "(sampling accuracy) or figures. Every method is tuned on the same "
-                       "learning-rate x batch-size grid first; runs are resumable and reused.")
+                       description="Reproduce the paper's Table 1 (epochs to 98 % DRP), Table 2 "
+                       "(sampling accuracy) or figures. Every method is tuned first, with an "
+                       "equal budget: on the built-in learning-rate x batch-size grid (DDPG's "
+                       "points also carry its noise and tau), or from `robkinet tune` outputs "
+                       "(--from-tune). Table 1 trains each method's winner by epochs to 98 % "
+                       "DRP, Table 2 its winner by accuracy; runs are resumable and reused.")
     r.add_argument("what", choices=["table1", "table2", "figures", "tasks"])
     r.add_argument("--scenario", default="planar2", help="scenario [planar2]")
     r.add_argument("--seeds", type=int, default=3, help="seeds for table1 [3]")
@@ -284,6 +293,11 @@ def _add_reproduce(sub) -> None:
                    help="table1: a method whose seed 0 misses 98 %% DRP within its cap trains no "
                         "further seeds (its mean is undefined anyway); they are listed as not run")
     r.add_argument("--budget", default="full", help=f"{' | '.join(BUDGETS)} [full]")
+    r.add_argument("--from-tune", metavar="DIR",
+                   help="table1, table2: each trainable method's configuration from the `robkinet "
+                        "tune` output in DIR/<method>/ (best_epochs98.json for table1, "
+                        "best_accuracy.json for table2; made with --budget equal to this one) "
+                        "instead of the built-in grid")
     r.add_argument("--out", default="results", help="output directory [results]")
     r.add_argument("--no-progress", action="store_true", help="no progress bars")
     r.add_argument("--episodes", type=int, default=None,
@@ -300,20 +314,29 @@ def _add_reproduce(sub) -> None:
 
 
 def _add_tune(sub) -> None:
+    from .experiments.tuning import METRICS
+
     u = sub.add_parser("tune", help="hyperparameter search with Ray Tune (needs robkinet[tune])",
                        description="Search MLP structure x learning rate x batch size (the paper's "
                        "3 x 6 x 8 grid at --budget full) with Ray Tune; ASHA stops poor trials early. "
-                       "Writes trials.csv/.md and best.json (for `train --config`) into --out; "
-                       "the same command on an existing --out resumes the search.")
+                       "Every method gets the same budget: as many trials, of as many epochs; "
+                       "DDPG's trials also draw its exploration noise and tau. Writes trials.csv/.md, "
+                       "best_<metric>.json for every metric and best.json (the --select winner, for "
+                       "`train --config`) into --out; the same command on an existing --out "
+                       "resumes the search.")
     u.add_argument("--scenario", default="planar2", help="scenario [planar2]")
     u.add_argument("--method", default="robkinet", help=f"{' | '.join(TRAINABLE)} [robkinet]")
     u.add_argument("--budget", default="full", help=f"{' | '.join(BUDGETS)} [full]")
     u.add_argument("--out", required=True, help="output directory (shared storage on a cluster)")
     u.add_argument("--address", help="a running Ray cluster, e.g. HEAD_IP:6379 [start Ray locally]")
-    u.add_argument("--num-samples", type=int, help="search K distinct grid points drawn with "
-                   "seed 0 [the whole grid]")
+    u.add_argument("--num-samples", type=int, help="search K distinct points of the shared "
+                   "structure x lr x batch grid drawn with seed 0, the same K and points for every "
+                   "method [the shared grid's size: 144 at full]")
     u.add_argument("--num-cpus", type=int, help="CPUs of the local Ray, one per trial [all]")
-    u.add_argument("--metric", default="drp", help="drp | accuracy: the winner's last value [drp]")
+    u.add_argument("--select", "--metric", dest="select", default="drp", metavar="METRIC",
+                   help=f"{' | '.join(METRICS)}: the winner in best.json: the highest last DRP or "
+                        "accuracy, or the fewest epochs to 98 %% DRP (ties: accuracy, then DRP); "
+                        "ASHA ranks by accuracy for accuracy, else by DRP [drp]")
     u.add_argument("--max-failures", type=int, default=1, help="retries of a crashed trial [1]")
     u.add_argument("--no-progress", action="store_true", help="no Ray status tables")
     u.set_defaults(fn=cmd_tune)

@@ -1,17 +1,24 @@
 """Experiment budgets: how long each method trains and how wide the tuning search is.
 
-Every trainable method gets the same tuning grid and the same trial length (in epochs, and
-an epoch is ``ceil(n_train / batch_size)`` gradient steps for every method), so the search
-budget is equal; the training caps below are at least RobKiNet's for every baseline.
+Every trainable method gets the same tuning budget: the same number of trials and the same
+trial length (in epochs, and an epoch is ``ceil(n_train / batch_size)`` gradient steps for
+every method); the training caps below are at least RobKiNet's for every baseline. A method
+with hyperparameters of its own (:data:`METHOD_KNOBS`: DDPG's exploration noise and
+soft-update rate) searches them within that budget: each trial's shared point (structure,
+learning rate, batch size) also carries one combination of its knobs (:func:`with_knobs`).
 """
 
 from __future__ import annotations
 
+import itertools
+import random
 from dataclasses import dataclass, field
 
+from ..config import TrainConfig
 from ..errors import lookup
 
-__all__ = ["Budget", "BUDGETS", "budget"]
+__all__ = ["Budget", "BUDGETS", "budget", "base_config", "METHOD_KNOBS", "knob_combinations",
+           "with_knobs"]
 
 
 @dataclass(frozen=True)
@@ -42,6 +49,14 @@ class Budget:
             return self.scenario_epochs[scenario]
         return self.method_epochs.get(method, self.epochs)
 
+    def search_epochs(self, scenario: str) -> int:
+        """Epochs of every Ray Tune trial on ``scenario`` (ASHA's ``max_t``): the longest cap of
+        any trainable method, the same for all of them, so no method's trial is shorter than its
+        own cap (planar2 at ``full``: 500, DDPG's)."""
+        from ..methods import TRAINABLE
+
+        return max(self.cap(scenario, m) for m in TRAINABLE)
+
 
 BUDGETS = {
     "smoke": Budget("smoke", epochs=3, n_train=2048,
@@ -58,3 +73,43 @@ BUDGETS = {
 
 def budget(name: str) -> Budget:
     return lookup("budget", BUDGETS, name)
+
+
+def base_config(scn_name: str, method: str, b: Budget) -> TrainConfig:
+    """The comparison's config of ``method`` on ``scn_name`` before tuning: the budget's cap,
+    sizes and network; every other field at its default."""
+    return TrainConfig(scenario=scn_name, method=method, epochs=b.cap(scn_name, method),
+                       n_train=b.n_train, n_eval=b.n_eval, hidden=b.hidden)
+
+
+#: Each method's own hyperparameters (TrainConfig field → the values searched), beside the
+#: structure × learning rate × batch size every method shares. They widen the grid a trial's
+#: point is drawn from, not the number of trials. DDPG: the std of its Gaussian exploration
+#: noise on actions in [-1, 1] (shipped 0.1) and the soft-update rate of its target networks
+#: per gradient step (shipped 0.005, stable-baselines3's default).
+METHOD_KNOBS: dict[str, dict[str, tuple[float, ...]]] = {
+    "ddpg": {"ddpg_noise": (0.02, 0.05, 0.1, 0.2, 0.3), "ddpg_tau": (0.001, 0.005, 0.02)},
+}
+
+
+def knob_combinations(method: str) -> list[dict]:
+    """Every combination of ``method``'s knobs in declaration order (DDPG: 5 × 3 = 15), e.g.
+    ``{"ddpg_noise": 0.02, "ddpg_tau": 0.001}``; ``[{}]`` for a method without knobs."""
+    knobs = METHOD_KNOBS.get(method, {})
+    return [dict(zip(knobs, values, strict=True)) for values in itertools.product(*knobs.values())]
+
+
+def with_knobs(points: list[dict], method: str, seed: int = 0) -> list[dict]:
+    """``points`` (shared fields, e.g. ``{"lr": ..., "batch_size": ...}``), in their order, each
+    with one combination of ``method``'s knobs added: as many trials as ``points`` for every
+    method (the equal budget), drawn from the larger grid points × combinations.
+
+    The combinations are dealt evenly (n points use each of c combinations ⌊n/c⌋ or ⌈n/c⌉
+    times) in an order shuffled with ``seed``; a method without knobs gets copies of ``points``.
+    """
+    combos = knob_combinations(method)
+    rng = random.Random(seed)
+    rng.shuffle(combos)
+    deck = [combos[i % len(combos)] for i in range(len(points))]
+    rng.shuffle(deck)
+    return [{**p, **c} for p, c in zip(points, deck, strict=True)]

@@ -7,8 +7,10 @@ from pathlib import Path
 
 from ..checkpoint import atomic_write_bytes, atomic_write_json
 from ..methods import method_class
+from .tuning import point_name
 
-__all__ = ["merge_rows", "table1_markdown", "table2_markdown", "write_table"]
+__all__ = ["merge_rows", "table1_markdown", "table2_markdown", "tuning_lines", "write_table"]
+
 
 def merge_rows(path: Path, rows: list[dict]) -> list[dict]:
     """Rows already in ``path`` for other scenarios, plus ``rows`` (which replace theirs)."""
@@ -40,7 +42,7 @@ def table1_markdown(rows: list[dict]) -> str:
             f"{_num(r['samples_to_98_drp'], '{:.0f}', '—')} | "
             f"{_num(r['seconds_to_98_drp'], '{:.1f}', '—')} | "
             f"{100 * r['final_drp_seed0']:.2f} % | {r['epochs_cap']} | {r['budget']} |")
-    return "\n".join(out) + "\n"
+    return "\n".join(out) + "\n" + tuning_lines(rows)
 
 
 def table2_markdown(rows: list[dict]) -> str:
@@ -52,7 +54,16 @@ def table2_markdown(rows: list[dict]) -> str:
         out.append(f"| {r['scenario']} | {label} | {100 * r['accuracy_at_1']:.2f} % | "
                    f"{100 * r['accuracy_at_300']:.2f} % | {paper} % | {r['n_targets']} | "
                    f"{r['budget']} |")
-    return "\n".join(out) + "\n"
+    return "\n".join(out) + "\n" + tuning_lines(rows)
+
+
+def tuning_lines(rows: list[dict]) -> str:
+    """Below a table: each tuned row's configuration, which winner it is and where it came from
+    (rows written before this was recorded are left out)."""
+    lines = [f"- {r['scenario']}, {method_class(r['method']).label}: {point_name(t['point'])} "
+             f"(winner by {t['selected_by']}; {t['source']})"
+             for r in rows if (t := r.get("tuning")) and t.get("point")]
+    return "\nConfigurations (tuned fields):\n\n" + "\n".join(lines) + "\n" if lines else ""
 
 
 def write_table(out: Path, name: str, rows: list[dict], extra: dict | None = None) -> Path:
