@@ -10,18 +10,63 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
+from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from ..errors import InvalidInputError
 from ..validation import check_trailing
 from .transforms import compose, make_transform, rot_z, translation, vee_so3
 
-__all__ = ["Chain", "PlanarChain", "DHChain", "MobileBaseArm", "mount_offset", "DEFAULT_BASE_LIMITS"]
+__all__ = ["Chain", "PlanarChain", "DHChain", "MobileBaseArm", "mount_offset", "DEFAULT_BASE_LIMITS",
+           "ChainKernelSpec"]
 
 #: ``(lower, upper)`` of a planar base's ``(ψ, x, y)`` when none are given: yaw a full turn,
 #: position within a 5 m × 5 m square about the world origin (radians, metres)
 DEFAULT_BASE_LIMITS = ([-math.pi, -2.5, -2.5], [math.pi, 2.5, 2.5])
+
+
+@dataclass(frozen=True, eq=False)
+class ChainKernelSpec:
+    """A chain as the compiled kernels (:mod:`robkinet.kinematics.kernels`) take it: float64
+    numpy arrays (read-only), in the product form
+
+    ``T(q) = Π_j pre[j] · motion_j(q[index[j]] + offset[j]) · tail``, ``j = 0 … dof − 1``,
+
+    where joint ``j``'s motion turns about the unit ``axis[j]`` of its frame or, where
+    ``prismatic[j]``, slides along it. ``index`` maps the product's joints to coordinates of
+    ``q`` (a permutation: a mobile base's ``(ψ, x, y)`` is applied as x, y, then ψ).
+    ``lower``, ``upper`` and ``revolute`` are per coordinate of ``q``, as the chain's own.
+    ``kind`` names the form (``"product"``, the only one so far).
+    """
+
+    pre: np.ndarray  # (dof, 4, 4)
+    axis: np.ndarray  # (dof, 3)
+    prismatic: np.ndarray  # (dof,) bool
+    index: np.ndarray  # (dof,) int64
+    offset: np.ndarray  # (dof,)
+    tail: np.ndarray  # (4, 4)
+    lower: np.ndarray  # (dof,)
+    upper: np.ndarray  # (dof,)
+    revolute: np.ndarray  # (dof,) bool
+    kind: str = "product"
+
+    @classmethod
+    def of(cls, pre, axis, prismatic, tail, lower, upper, revolute, index=None, offset=None
+           ) -> ChainKernelSpec:
+        """The spec from array-likes (``index`` defaults to the identity, ``offset`` to 0),
+        copied into read-only float64 (bool, int64) arrays."""
+        def arr(x, dtype=np.float64):
+            a = np.array(x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else x, dtype=dtype)
+            a.flags.writeable = False
+            return a
+
+        n = len(pre)
+        return cls(arr(pre), arr(axis), arr(prismatic, np.bool_),
+                   arr(np.arange(n) if index is None else index, np.int64),
+                   arr(np.zeros(n) if offset is None else offset), arr(tail), arr(lower),
+                   arr(upper), arr(revolute, np.bool_))
 
 
 class Chain(ABC):
@@ -118,6 +163,19 @@ class Chain(ABC):
         W = torch.einsum("nikj,nlk->njil", dR, T[:, :3, :3])  # ∂R/∂q_j Rᵀ = [ω_j]×
         return T, torch.cat([rows[:, :3], vee_so3(W).transpose(1, 2)], dim=1)
 
+    def kernel_spec(self) -> ChainKernelSpec | None:
+        """This chain's constants for the compiled kernels (:class:`ChainKernelSpec`), or
+        ``None`` (default): no kernel computes it, and the batch-1 fast path
+        (:mod:`robkinet.methods.lean`) is not used for it."""
+        return None
+
+    def _kinematics_of(self, cls: type, *names: str) -> bool:
+        """Whether this chain computes its kinematics (and ``names``) with ``cls``'s own
+        methods: a subclass overriding them is not what ``cls.kernel_spec`` describes."""
+        t = type(self)
+        return all(getattr(t, n) is getattr(cls, n)
+                   for n in ("forward_unchecked", "jacobian_unchecked", *names))
+
     def __repr__(self) -> str:
         return f"{type(self).__name__}(name={self.name!r}, dof={self.dof})"
 
@@ -161,6 +219,18 @@ class PlanarChain(Chain):
         z = torch.zeros_like(dx)
         J = torch.stack([dx, dy, z, z, z, torch.ones_like(dx)], dim=-2)
         return self.forward_unchecked(q), J
+
+    def kernel_spec(self):
+        """Joint ``i`` turns about z after ``Tx(l_{i-1})``; the tip is ``Tx(l_n)`` on."""
+        if not self._kinematics_of(PlanarChain):
+            return None
+        n, lengths = self.dof, self.lengths.tolist()
+        pre = np.tile(np.eye(4), (n, 1, 1))
+        pre[1:, 0, 3] = lengths[:-1]
+        tail = np.eye(4)
+        tail[0, 3] = lengths[-1]
+        return ChainKernelSpec.of(pre, np.tile([0.0, 0.0, 1.0], (n, 1)), np.zeros(n, dtype=bool),
+                                  tail, self._lo, self._hi, self.revolute)
 
 
 class DHChain(Chain):
@@ -230,6 +300,35 @@ class DHChain(Chain):
         Jv = torch.linalg.cross(z, T[..., :3, 3, None] - o, dim=-2)
         return T, torch.cat([Jv, z], dim=-2)
 
+    def kernel_spec(self):
+        """Joint ``i`` turns about z; standard: ``A_i = Rz(θ) · [Rx(α) | (a, 0, d)]``, so the
+        fixed part of link ``i - 1`` comes before joint ``i`` (and the last one is the tail);
+        modified: ``A_i = [Rx(α) | (a, 0, 0)] · Rz(θ) · Tz(d)``, ``Tz(d_{i-1})`` before."""
+        if not self._kinematics_of(DHChain, "link_transforms"):
+            return None
+        n = self.dof
+        a, d, al = self.a.tolist(), self.d.tolist(), self.alpha.tolist()
+
+        def fixed(i, with_d):  # [Rx(α_i) | (a_i, 0, d_i or 0)]
+            ca, sa = math.cos(al[i]), math.sin(al[i])
+            return np.array([[1.0, 0.0, 0.0, a[i]], [0.0, ca, -sa, 0.0],
+                             [0.0, sa, ca, d[i] if with_d else 0.0], [0.0, 0.0, 0.0, 1.0]])
+
+        def tz(z):
+            m = np.eye(4)
+            m[2, 3] = z
+            return m
+
+        if self.modified:
+            pre = [fixed(0, False)] + [tz(d[i - 1]) @ fixed(i, False) for i in range(1, n)]
+            tail = tz(d[-1])
+        else:
+            pre = [np.eye(4)] + [fixed(i - 1, True) for i in range(1, n)]
+            tail = fixed(n - 1, True)
+        return ChainKernelSpec.of(np.stack(pre), np.tile([0.0, 0.0, 1.0], (n, 1)),
+                                  np.zeros(n, dtype=bool), tail, self._lo, self._hi, self.revolute,
+                                  offset=self.offset)
+
 
 class MobileBaseArm(Chain):
     """A planar mobile base (yaw ψ about world z, position x, y) carrying an arm.
@@ -285,6 +384,21 @@ class MobileBaseArm(Chain):
         Jb[:, 1, 2] = 1.0
         Ja = torch.cat([R @ J_arm[:, :3], R @ J_arm[:, 3:]], dim=1)
         return T, torch.cat([Jb, Ja], dim=-1)
+
+    def kernel_spec(self):
+        """The base as three joints, ``Tx(x) · Ty(y) · Rz(ψ)``, then ``T_base_mount`` and the
+        arm's own spec (``None`` where the arm has none)."""
+        arm = self.arm.kernel_spec()
+        if arm is None or arm.kind != "product" or not self._kinematics_of(
+                MobileBaseArm, "base_pose", "mount_pose"):
+            return None
+        first = self.T_base_mount.numpy() @ arm.pre[0]
+        return ChainKernelSpec.of(
+            np.concatenate([np.tile(np.eye(4), (3, 1, 1)), first[None], arm.pre[1:]]),
+            np.concatenate([np.eye(3), arm.axis]),  # x, y, then z for ψ
+            np.concatenate([[True, True, False], arm.prismatic]), arm.tail, self._lo, self._hi,
+            self.revolute, index=np.concatenate([[1, 2, 0], arm.index + 3]),
+            offset=np.concatenate([np.zeros(3), arm.offset]))
 
 
 def mount_offset(z: float) -> torch.Tensor:

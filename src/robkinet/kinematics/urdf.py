@@ -14,7 +14,7 @@ from pathlib import Path
 import torch
 
 from ..errors import InvalidInputError, RobkinetError, UnknownNameError
-from .chains import DEFAULT_BASE_LIMITS, Chain, MobileBaseArm, mount_offset
+from .chains import DEFAULT_BASE_LIMITS, Chain, ChainKernelSpec, MobileBaseArm, mount_offset
 from .transforms import hat_so3
 
 __all__ = ["UrdfChain", "robot_from_urdf", "example_urdf", "resolve_urdf", "EXAMPLE_PREFIX"]
@@ -126,6 +126,13 @@ class UrdfChain(Chain):
         rev = c["revolute"][:, None]
         Jv = rev * torch.linalg.cross(z, T[:, None, :3, 3] - F[..., :3, 3], dim=-1) + (1 - rev) * z
         return T, torch.cat([Jv, rev * z], dim=-1).transpose(1, 2)
+
+    def kernel_spec(self):
+        """The product form itself: each movable joint's fixed offset, then its motion."""
+        if not self._kinematics_of(UrdfChain, "_local", "_frames"):
+            return None
+        return ChainKernelSpec.of(self._offsets, self._axes, [not r for r in self.revolute],
+                                  self._tail, self._lo, self._hi, self.revolute)
 
 
 def _product_form(serial) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

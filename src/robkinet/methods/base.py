@@ -153,6 +153,10 @@ class Sampler(ABC):
         passes, and a target that still fails then gets up to :data:`RESTARTS` refinements
         from random starts.
 
+        One CPU target with ``attempts=1`` may be answered by a faster route
+        (:meth:`_sample_one`; a network sampler's is :mod:`robkinet.methods.lean`), with the
+        same answers to rounding.
+
         ``n`` is deprecated: ``sample(targets, n=K)`` is :meth:`sample_many` ``(targets, K)``.
         """
         if n is not None:
@@ -161,6 +165,10 @@ class Sampler(ABC):
             if int(attempts) != 1:
                 raise InvalidInputError(f"n: expected attempts = 1 with n, got attempts={attempts}")
             return self.sample_many(targets, n, refine=refine)
+        if type(attempts) is int and attempts == 1:
+            fast = self._sample_one(targets, refine)  # one CPU target: the fast path
+            if fast is not None:
+                return fast
         attempts = check_count(attempts, "attempts", minimum=1)
         targets = self._targets(targets)
         with torch.no_grad():
@@ -200,6 +208,13 @@ class Sampler(ABC):
             order, ok = self.rank(cand, targets)
             best = cand.gather(1, order[..., None].expand_as(cand))
         return best[:, : int(k)], ok[:, : int(k)]
+
+    def _sample_one(self, targets, refine: bool) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """``sample(targets, refine=refine)`` by a faster route where one exists for these
+        targets, or ``None`` (default): :meth:`sample` then runs its general path. An
+        override must answer exactly what that path would (to rounding) and leave anything it
+        does not handle, invalid input included, to it."""
+        return None
 
     def _targets(self, targets) -> torch.Tensor:
         """Validated ``targets (n, 4, 4)`` on the sampler's device, in their own float dtype

@@ -9,6 +9,7 @@ import torch
 
 from ..errors import InvalidInputError
 from ..nn import ConfigNet
+from . import lean
 from .base import Sampler
 
 __all__ = ["NetworkSampler", "lr_schedule"]
@@ -22,7 +23,16 @@ class NetworkSampler(Sampler):
     answering are here.
     """
 
+    #: the batch-1 fast path's plan (:mod:`robkinet.methods.lean`): None until first needed,
+    #: False where it does not apply; dropped whenever the network changes
+    _lean_plan = None
+    #: the hooks the fast path computes itself: an instance or subclass overriding any of them
+    #: (a test's monkeypatch too) takes the ordinary path
+    _LEAN_HOOKS = ("propose_many", "propose_checked", "propose", "rank", "_refine_other_heads",
+                   "_refine_from_restarts", "_targets")
+
     def _build(self):
+        self._lean_plan = None
         scn, cfg = self.scenario, self.config
         self.net = ConfigNet(scn.feature_dim, scn.lower, scn.upper, scn.periodic, cfg.hidden,
                              cfg.activation, cfg.bound,
@@ -39,13 +49,29 @@ class NetworkSampler(Sampler):
     def heads(self):
         return self.net.heads
 
+    def _sample_one(self, targets, refine):
+        """The fast path (:mod:`robkinet.methods.lean`) for one CPU target, where it applies."""
+        if not lean.enabled() or self.scenario is None:
+            return None
+        plan = self._lean_plan
+        if plan is None or (plan and not plan.current(self.net)):
+            cls = type(self)
+            hooks_ok = all(getattr(cls, h) is getattr(NetworkSampler, h) for h in self._LEAN_HOOKS)
+            plan = self._lean_plan = (hooks_ok and lean.plan(self)) or False
+        if not plan or self.__dict__.keys() & self._LEAN_HOOKS:
+            return None
+        if self.net.training:
+            self.net.eval()  # as propose_many does
+        return plan.sample(targets, refine)
+
     def propose_many(self, targets, n):
         if n > self.net.heads:
             raise InvalidInputError(f"{self.name}: n={n} answers asked of a network with "
                                     f"{self.net.heads} head(s); train with --heads >= {n}")
         self.net.eval()
         work = next(self.net.parameters()).dtype
-        out = self.net(self.scenario.features(targets).to(work))
+        # validated input: the features' own check_poses would repeat sample()'s
+        out = self.net(self.scenario.features_unchecked(targets).to(work))
         return self.scenario.inside_limits(out.to(targets.dtype))
 
     def propose(self, targets):
@@ -79,6 +105,7 @@ class NetworkSampler(Sampler):
         return err.mean()
 
     def train_epoch(self, data, generator, on_step=None):
+        self._lean_plan = None
         cfg = self.config
         self.net.train()
         data = {k: v.to(self.device) for k, v in data.items()}
@@ -114,6 +141,7 @@ class NetworkSampler(Sampler):
                 "scheduler": self.scheduler.state_dict()}
 
     def load_state_dict(self, state):
+        self._lean_plan = None
         self.net.load_state_dict(state["net"])
         if "optimizer" in state:
             self.optimizer.load_state_dict(state["optimizer"])

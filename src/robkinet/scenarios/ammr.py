@@ -36,7 +36,7 @@ from ..errors import InvalidInputError
 from ..kinematics import invert, make_transform, pose_error, rot_x, rot_z
 from ..kinematics.ur_ik import ur_ik_clamped
 from ..robots import AMMR_BASE_LIMITS, robot
-from .base import ROT_WEIGHT, CheckResult, Scenario
+from .base import ROT_WEIGHT, CheckResult, Scenario, ScenarioKernelSpec, UrArmKernelSpec
 from .workstation import Workstation
 
 __all__ = ["AmmrScenario", "AmmrDC", "AmmrWBC"]
@@ -147,6 +147,21 @@ class AmmrScenario(Scenario):
         (:meth:`~robkinet.scenarios.Workstation.project_base`); yaw and arm unchanged."""
         return torch.cat([q[..., :1], self.ws.project_base(q[..., 1:3]), q[..., 3:]], dim=-1)
 
+    def _kernel_spec(self, cls, kind, loss_weights, arm=None):
+        """The spec both AMMR scenarios share: pose features about the pack, the base rules."""
+        chain = self.robot.kernel_spec()
+        ws = self.ws
+        if chain is None or not self._hooks_of(cls) or not all(
+                getattr(type(ws), n) is getattr(Workstation, n)
+                for n in ("footprint_distance", "base_ok", "base_violation", "project_base")):
+            return None
+        centre = (*ws.pack_center, sum(ws.bolt_height) / 2)
+        scale = (ws.pack_size[0] / 2, ws.pack_size[1] / 2, 0.5)
+        region = (*ws.pack_center, ws.pack_size[0] / 2, ws.pack_size[1] / 2, ws.keep_out_margin,
+                  ws.cell_radius, BASE_SLACK, 1e-6)
+        return ScenarioKernelSpec(kind, chain, "pose", (*centre, *scale), self.position_tolerance,
+                                  self.rotation_tolerance, loss_weights, region, arm)
+
 
 class AmmrDC(AmmrScenario):
     """Decoupled control: the network picks the base; the closed-form IK does the arm."""
@@ -183,6 +198,16 @@ class AmmrDC(AmmrScenario):
         q, _, _, _ = self.best_branch(base, targets)
         return torch.cat([base, q], -1)
 
+    def kernel_spec(self):
+        arm, robot = self.arm, self.robot
+        spec = arm.kernel_spec()
+        if (spec is None or type(self).best_branch is not AmmrScenario.best_branch
+                or arm.modified or bool((arm.offset != 0).any())):
+            return None
+        ur = UrArmKernelSpec(spec, tuple(torch.cat([arm.a, arm.d, arm.alpha]).tolist()),
+                             tuple(robot.T_base_mount.flatten().tolist()), ROT_WEIGHT)
+        return self._kernel_spec(AmmrDC, "base-ur", (ROT_WEIGHT, 0.0, 1.0), ur)
+
 
 class AmmrWBC(AmmrScenario):
     """Whole-body control: the network outputs base and arm; FK checks them."""
@@ -203,6 +228,9 @@ class AmmrWBC(AmmrScenario):
     def loss_from_errors(self, configs, position_error, rotation_error):
         return (position_error + ROT_WEIGHT * rotation_error
                 + self.ws.base_violation(configs[..., 1:3], BASE_SLACK) + self.limit_violation(configs))
+
+    def kernel_spec(self):
+        return self._kernel_spec(AmmrWBC, "joints", (ROT_WEIGHT, 1.0, 1.0))
 
     def check_unchecked(self, configs, targets):
         res = super().check_unchecked(configs, targets)

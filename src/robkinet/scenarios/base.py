@@ -15,9 +15,11 @@ import torch
 
 from ..errors import InvalidInputError
 from ..kinematics import Chain, pose_error
+from ..kinematics.chains import ChainKernelSpec
 from ..validation import check_count, check_device, check_float_dtype, check_poses, check_trailing
 
-__all__ = ["CheckResult", "Scenario", "ROT_WEIGHT", "HELD_OUT_SEED"]
+__all__ = ["CheckResult", "Scenario", "ROT_WEIGHT", "HELD_OUT_SEED", "ScenarioKernelSpec",
+           "UrArmKernelSpec"]
 
 #: metres per radian in a pose loss: 1° of rotation error costs what 1 mm of position error costs,
 #: so the tolerance box of a 1 mm / 1° check is square
@@ -89,6 +91,54 @@ class CheckResult:
                            f"({float(self.collision_depth[i]) * 1e3:.3g} mm deep)")
             out.append("; ".join(why) if why else "ok")
         return out
+
+
+@dataclass(frozen=True, eq=False)
+class UrArmKernelSpec:
+    """A UR-type arm on a mobile base, answered by its closed-form IK (``kind="base-ur"``):
+    from a base ``(ψ, x, y)`` and a target, the 8 clamped branches of
+    :func:`~robkinet.kinematics.ur_ik.ur_ik_clamped` in the mount frame, and the branch with
+    the least ``position + rotation_weight · rotation`` error among those inside the arm's
+    limits (all of them out: branch 0)."""
+
+    chain: ChainKernelSpec  # the arm in its mount frame (its limits: the branches')
+    dh: tuple[float, ...]  # the arm's standard DH table, flat: a (6), d (6), alpha (6)
+    mount: tuple[float, ...]  # T_base_mount, 16 numbers row by row
+    rotation_weight: float
+
+
+@dataclass(frozen=True, eq=False)
+class ScenarioKernelSpec:
+    """What the compiled batch-1 path (:mod:`robkinet.methods.lean`) needs of a scenario, as
+    plain numbers; it must describe exactly what the scenario's torch hooks compute.
+
+    * ``kind``: ``"joints"`` (the outputs are the robot's joints; FK checks them) or
+      ``"base-ur"`` (the outputs are a mobile base, the arm comes from ``arm``, a
+      :class:`UrArmKernelSpec`).
+    * ``chain``: the robot (the refinement's configuration space).
+    * ``features``: ``"pose"`` — ``((p − c) / s, R[:, 0], R[:, 2])`` with
+      ``feature_params = (c (3), s (3))``; ``"planar-polar"`` / ``"planar-xy"`` —
+      :meth:`~robkinet.scenarios.Planar2.features_unchecked` with ``(reach, far)``.
+    * the check's tolerances (``rotation_tolerance`` ``None``: orientation free, and the
+      refinement's residual has position rows only); the per-pair loss
+      ``position + w_rot · rotation + w_lim · limit violation + w_region · region violation``
+      with ``loss_weights = (w_rot, w_lim, w_region)``.
+    * ``region``: ``None`` or ``(cx, cy, hx, hy, keep, radius, loss_slack, project_slack)``:
+      outputs 1 and 2 (a planar base's x, y) must stay ``keep`` outside the rectangle of
+      centre ``(cx, cy)`` and half sizes ``(hx, hy)`` and within ``radius`` of its centre
+      (:class:`~robkinet.scenarios.Workstation`: the loss's hinges start ``loss_slack``
+      inside, :meth:`project` moves a base ``project_slack`` inside).
+    """
+
+    kind: str
+    chain: ChainKernelSpec
+    features: str
+    feature_params: tuple[float, ...]
+    position_tolerance: float
+    rotation_tolerance: float | None
+    loss_weights: tuple[float, float, float]
+    region: tuple[float, ...] | None = None
+    arm: UrArmKernelSpec | None = None
 
 
 class Scenario(ABC):
@@ -339,6 +389,20 @@ class Scenario(ABC):
         """``q (n, robot.dof)`` moved into the scenario's constraints beyond the joint limits
         (refinement clamps those itself), unchecked. Default: unchanged."""
         return q
+
+    def kernel_spec(self) -> ScenarioKernelSpec | None:
+        """This scenario as the compiled batch-1 path takes it (:class:`ScenarioKernelSpec`),
+        or ``None`` (default): ``sample()`` then always runs the torch path. A scenario with a
+        collision model has none (the exact collision check runs in torch)."""
+        return None
+
+    def _hooks_of(self, cls: type) -> bool:
+        """Whether this scenario answers with ``cls``'s own hooks (what ``cls.kernel_spec``
+        describes), not a subclass's overrides, and has no collision model."""
+        t = type(self)
+        return self.collision is None and all(getattr(t, n) is getattr(cls, n) for n in (
+            "features_unchecked", "task_error_unchecked", "check_unchecked", "loss_from_errors",
+            "full_configuration", "from_full_configuration", "project", "inside_limits"))
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(name={self.name!r}, outputs={self.output_names})"

@@ -9,7 +9,7 @@ import torch
 from ..errors import InvalidInputError
 from ..kinematics import make_transform, rot_z
 from ..robots import robot
-from .base import Scenario
+from .base import Scenario, ScenarioKernelSpec
 
 __all__ = ["Planar2"]
 
@@ -73,6 +73,14 @@ class Planar2(Scenario):
 
     def loss_from_errors(self, configs, position_error, rotation_error):
         return position_error + self.limit_violation(configs)
+
+    def kernel_spec(self):
+        chain = self.robot.kernel_spec()
+        if chain is None or not self._hooks_of(Planar2):
+            return None
+        return ScenarioKernelSpec("joints", chain, f"planar-{self.feature_kind}",
+                                  (self.reach, self.FAR), self.position_tolerance, None,
+                                  loss_weights=(0.0, 1.0, 0.0))
 
     def solutions(self, targets: torch.Tensor) -> torch.Tensor:
         """Closed-form IK: ``targets (n, 4, 4)`` → ``(n, 2, 2)``, both elbows (θ2 ≥ 0 first).

@@ -23,7 +23,7 @@ import torch
 
 from ..errors import InvalidInputError
 from ..kinematics import Chain, exp_so3, make_transform
-from .base import ROT_WEIGHT, Scenario
+from .base import ROT_WEIGHT, Scenario, ScenarioKernelSpec
 
 __all__ = ["ReachScenario", "urdf_spec", "urdf_scenario", "URDF_PREFIX"]
 
@@ -117,6 +117,15 @@ class ReachScenario(Scenario):
 
     def loss_from_errors(self, configs, position_error, rotation_error):
         return position_error + ROT_WEIGHT * rotation_error + self.limit_violation(configs)
+
+    def kernel_spec(self):
+        """None with a collision model (the exact collision check runs in torch)."""
+        chain = self.robot.kernel_spec()
+        if chain is None or not self._hooks_of(ReachScenario):
+            return None
+        return ScenarioKernelSpec("joints", chain, "pose", (0.0, 0.0, 0.0, *[self.reach] * 3),
+                                  self.position_tolerance, self.rotation_tolerance,
+                                  loss_weights=(ROT_WEIGHT, 1.0, 0.0))
 
     def collision_cost_unchecked(self, configs):
         """The sphere model's hinge cost at :data:`COLLISION_MARGIN` (None without collisions)."""

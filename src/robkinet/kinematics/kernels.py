@@ -1,0 +1,674 @@
+"""Compiled float64 kernels for one target at a time: chains in product form, the UR closed form,
+pose errors, the exact check of a few candidate answers and a whole Levenberg–Marquardt run.
+
+They serve the batch-1 fast path of ``sample()`` (:mod:`robkinet.methods.lean`), where torch's
+per-operation overhead (1–4 µs each, hundreds of operations per call) costs far more than the
+arithmetic. Each kernel is a scalar loop that follows the torch formulas it replaces operation
+for operation (:mod:`.chains`, :mod:`.urdf`, :mod:`.ur_ik`, :mod:`.transforms`,
+:mod:`robkinet.refine`), so the two agree to rounding (1e-15 on FK and Jacobians); everything a
+scenario adds (tolerances, loss weights, a mobile base's allowed region) comes in as plain
+numbers (:class:`~robkinet.scenarios.base.ScenarioKernelSpec`).
+
+This module needs numba (``pip install 'robkinet[fast]'``) and is imported only on the first
+fast call, never by ``import robkinet``. Kernels compile on their first call and are cached on
+disk (``cache=True``: next to this file, else in the user's cache directory, else — where
+neither is writable and ``NUMBA_CACHE_DIR`` is unset — in a per-user folder of the temporary
+directory); the first call of a fresh install takes ~10–30 s, later processes load them in
+well under a second.
+
+A chain is passed as the arrays of :func:`chain_arrays` (``*chain`` below): ``pre (m, 4, 4)``,
+``rk``, ``rk2 (m, 3, 3)`` (the fixed rotation times ``[axis]×`` and ``[axis]×²``), ``ra (m, 3)``
+(the fixed rotation times the axis), ``axis (m, 3)``, ``prismatic (m,)``, ``index (m,)``,
+``offset (m,)``, ``tail (4, 4)``: joint ``j`` of the product is
+``pre[j] · motion(q[index[j]] + offset[j])`` (see
+:class:`~robkinet.kinematics.chains.ChainKernelSpec`).
+"""
+
+from __future__ import annotations
+
+import getpass
+import math
+import os
+import tempfile
+
+import numba
+import numpy as np
+import torch
+
+from .chains import ChainKernelSpec
+from .transforms import hat_so3
+
+__all__ = ["chain_arrays", "forward", "jacobian", "ur_ik_clamped", "check_joints",
+           "check_base_ur", "lm", "CHECK_COLUMNS"]
+
+HALF_PI = math.pi / 2
+TWO_PI = 2 * math.pi
+#: columns of the check kernels' result rows: ok (1.0 / 0.0), position error, rotation error,
+#: loss; :func:`check_base_ur` appends the chosen arm branch (6 values)
+CHECK_COLUMNS = 4
+
+
+def _cache_dir_fallback() -> None:
+    """Point numba's cache at a per-user folder of the temporary directory (only called when
+    numba found no writable place for this file's cache and ``NUMBA_CACHE_DIR`` is unset)."""
+    try:
+        user = getpass.getuser()
+    except (KeyError, OSError):  # no user name (a container with an unknown uid)
+        user = str(os.getuid()) if hasattr(os, "getuid") else "user"
+    numba.config.CACHE_DIR = os.path.join(tempfile.gettempdir(), f"robkinet-numba-{user}")
+
+
+def _jit(f):
+    """``numba.njit`` with an on-disk cache and numpy's error model (a division by zero gives
+    inf or NaN, as in torch, instead of raising)."""
+    options = {"cache": True, "error_model": "numpy"}
+    try:
+        return numba.njit(**options)(f)
+    except RuntimeError:  # "cannot cache function ...: no locator available"
+        if not numba.config.CACHE_DIR:
+            _cache_dir_fallback()
+            try:
+                return numba.njit(**options)(f)
+            except RuntimeError:
+                pass
+        return numba.njit(error_model="numpy")(f)  # compiled in every process
+
+
+def chain_arrays(spec: ChainKernelSpec) -> tuple[np.ndarray, ...]:
+    """The kernels' arrays of a chain (``*chain``), writable C-contiguous copies; ``rk``,
+    ``rk2`` and ``ra`` computed as :class:`~robkinet.kinematics.UrdfChain` computes them."""
+    if spec.kind != "product":
+        raise ValueError(f"chain kernel spec of kind {spec.kind!r}: only 'product' is compiled")
+    pre = torch.from_numpy(np.array(spec.pre, dtype=np.float64))
+    a = torch.from_numpy(np.array(spec.axis, dtype=np.float64))
+    K = hat_so3(a)
+    R = pre[:, :3, :3]
+    out = (pre, R @ K, R @ K @ K, (R @ a[..., None])[..., 0], a)
+    return (*(np.ascontiguousarray(t.numpy()) for t in out),
+            np.array(spec.prismatic, dtype=np.bool_), np.array(spec.index, dtype=np.int64),
+            np.array(spec.offset, dtype=np.float64), np.array(spec.tail, dtype=np.float64))
+
+
+# -- 4 x 4 rigid transforms ------------------------------------------------------------------
+@_jit
+def _local(j, x, pre, rk, rk2, ra, prism, out):
+    """``out`` = joint ``j``'s transform at coordinate ``x``: ``pre[j] · motion(x)``."""
+    if prism[j]:
+        for r in range(3):
+            for c in range(3):
+                out[r, c] = pre[j, r, c]
+            out[r, 3] = pre[j, r, 3] + x * ra[j, r]
+    else:
+        s, c1 = math.sin(x), 1.0 - math.cos(x)
+        for r in range(3):
+            for c in range(3):
+                out[r, c] = pre[j, r, c] + s * rk[j, r, c] + c1 * rk2[j, r, c]
+            out[r, 3] = pre[j, r, 3]
+    out[3, 0] = 0.0
+    out[3, 1] = 0.0
+    out[3, 2] = 0.0
+    out[3, 3] = 1.0
+
+
+@_jit
+def _mul(A, B, out):
+    """``out = A @ B`` for 4 x 4 transforms whose last row is ``[0, 0, 0, 1]``."""
+    for r in range(3):
+        for c in range(4):
+            s = A[r, 0] * B[0, c] + A[r, 1] * B[1, c] + A[r, 2] * B[2, c]
+            out[r, c] = s + A[r, 3] if c == 3 else s
+    out[3, 0] = 0.0
+    out[3, 1] = 0.0
+    out[3, 2] = 0.0
+    out[3, 3] = 1.0
+
+
+@_jit
+def _inverse(A, out):
+    """``out`` = the inverse of the rigid transform ``A`` (``[Rᵀ | −Rᵀ p]``)."""
+    for r in range(3):
+        for c in range(3):
+            out[r, c] = A[c, r]
+    for r in range(3):
+        out[r, 3] = -(out[r, 0] * A[0, 3] + out[r, 1] * A[1, 3] + out[r, 2] * A[2, 3])
+    out[3, 0] = 0.0
+    out[3, 1] = 0.0
+    out[3, 2] = 0.0
+    out[3, 3] = 1.0
+
+
+@_jit
+def _fk(q, pre, rk, rk2, ra, prism, index, offset, tail, T):
+    """``T`` = the chain's end pose at ``q``."""
+    L = np.empty((4, 4))
+    F = np.empty((4, 4))
+    _local(0, q[index[0]] + offset[0], pre, rk, rk2, ra, prism, F)
+    for j in range(1, pre.shape[0]):
+        _local(j, q[index[j]] + offset[j], pre, rk, rk2, ra, prism, L)
+        _mul(F, L, T)
+        F[:, :] = T
+    _mul(F, tail, T)
+
+
+@_jit
+def _jac(q, pre, rk, rk2, ra, axis, prism, index, offset, tail, T, J):
+    """``T`` = the end pose and ``J (6, dof)`` = its geometric Jacobian (linear rows first)."""
+    m = pre.shape[0]
+    L = np.empty((4, 4))
+    F = np.empty((4, 4))
+    G = np.empty((4, 4))
+    Z = np.empty((m, 3))
+    O = np.empty((m, 3))  # noqa: E741
+    for j in range(m):
+        _local(j, q[index[j]] + offset[j], pre, rk, rk2, ra, prism, L)
+        if j == 0:
+            F[:, :] = L
+        else:
+            _mul(F, L, G)
+            F[:, :] = G
+        # the joint's motion leaves its axis fixed: in the base frame it is R_j a_j through
+        # the frame's origin
+        for r in range(3):
+            Z[j, r] = F[r, 0] * axis[j, 0] + F[r, 1] * axis[j, 1] + F[r, 2] * axis[j, 2]
+            O[j, r] = F[r, 3]
+    _mul(F, tail, T)
+    J[:, :] = 0.0
+    for j in range(m):
+        c = index[j]
+        if prism[j]:
+            for r in range(3):
+                J[r, c] += Z[j, r]
+        else:
+            vx, vy, vz = T[0, 3] - O[j, 0], T[1, 3] - O[j, 1], T[2, 3] - O[j, 2]
+            J[0, c] += Z[j, 1] * vz - Z[j, 2] * vy
+            J[1, c] += Z[j, 2] * vx - Z[j, 0] * vz
+            J[2, c] += Z[j, 0] * vy - Z[j, 1] * vx
+            for r in range(3):
+                J[3 + r, c] += Z[j, r]
+
+
+@_jit
+def forward(q, pre, rk, rk2, ra, axis, prism, index, offset, tail):
+    """The end pose ``(4, 4)`` of the chain ``(pre, …, tail)`` at ``q (dof,)``."""
+    T = np.empty((4, 4))
+    _fk(q, pre, rk, rk2, ra, prism, index, offset, tail, T)
+    return T
+
+
+@_jit
+def jacobian(q, pre, rk, rk2, ra, axis, prism, index, offset, tail):
+    """``(T (4, 4), J (6, dof))``: the end pose and its geometric Jacobian at ``q (dof,)``
+    (:meth:`~robkinet.kinematics.Chain.jacobian`'s convention)."""
+    T = np.empty((4, 4))
+    J = np.empty((6, q.shape[0]))
+    _jac(q, pre, rk, rk2, ra, axis, prism, index, offset, tail, T, J)
+    return T, J
+
+
+# -- pose errors and SO(3) ---------------------------------------------------------------------
+@_jit
+def _position_error(A, B):
+    dx, dy, dz = A[0, 3] - B[0, 3], A[1, 3] - B[1, 3], A[2, 3] - B[2, 3]
+    return math.sqrt(dx * dx + dy * dy + dz * dz)
+
+
+@_jit
+def _angle(r00, r11, r22, w0, w1, w2):
+    """:func:`~robkinet.kinematics.rotation_angle` from the trace terms and the skew part."""
+    cos = 0.5 * (r00 + r11 + r22 - 1.0)
+    return math.atan2(0.5 * math.sqrt(w0 * w0 + w1 * w1 + w2 * w2 + 1e-12 * 1e-12), cos)
+
+
+@_jit
+def _rotation_error(A, B):
+    """The geodesic angle of ``A_Rᵀ B_R`` (:func:`~robkinet.kinematics.pose_error`)."""
+    r = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            r[i, j] = A[0, i] * B[0, j] + A[1, i] * B[1, j] + A[2, i] * B[2, j]
+    return _angle(r[0, 0], r[1, 1], r[2, 2], r[2, 1] - r[1, 2], r[0, 2] - r[2, 0],
+                  r[1, 0] - r[0, 1])
+
+
+@_jit
+def _log_so3(R, out):
+    """``out (3,)`` = :func:`~robkinet.kinematics.log_so3` of ``R (3, 3)``."""
+    w0, w1, w2 = R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]
+    theta = _angle(R[0, 0], R[1, 1], R[2, 2], w0, w1, w2)
+    if theta > HALF_PI:  # the axis from the symmetric part, its sign from w
+        c = math.cos(theta)
+        denom = 1.0 - c
+        best, bd = 0, 0.0
+        for i in range(3):
+            d = (R[i, i] - c) / denom
+            if i == 0 or d > bd:
+                best, bd = i, d
+        sq = math.sqrt(max(bd, 1e-12))
+        a = np.empty(3)
+        for i in range(3):
+            m = (0.5 * (R[i, best] + R[best, i]) - (c if i == best else 0.0)) / denom
+            a[i] = m / sq
+        sign = -1.0 if a[0] * w0 + a[1] * w1 + a[2] * w2 < 0 else 1.0
+        for i in range(3):
+            out[i] = sign * a[i] * theta
+        return
+    f = 0.5 + theta * theta / 12 if theta < 1e-4 else theta / (2 * math.sin(theta))
+    out[0] = f * w0
+    out[1] = f * w1
+    out[2] = f * w2
+
+
+@_jit
+def _left_jacobian_inv(x, y, z, out):
+    """``out (3, 3)`` = :func:`~robkinet.kinematics.transforms.left_jacobian_inv_so3` at
+    ``(x, y, z)``."""
+    theta = math.sqrt(x * x + y * y + z * z)
+    if theta < 1e-4:
+        coef = 1 / 12 + theta * theta / 720
+    else:
+        coef = 1 / (theta * theta) - (1 + math.cos(theta)) / (2 * theta * math.sin(theta))
+    K = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    for i in range(3):
+        for j in range(3):
+            kk = K[i, 0] * K[0, j] + K[i, 1] * K[1, j] + K[i, 2] * K[2, j]
+            out[i, j] = ((1.0 if i == j else 0.0) - 0.5 * K[i, j]) + coef * kk
+
+
+# -- a planar base's allowed region (Workstation) -----------------------------------------------
+@_jit
+def _footprint_distance(x, y, rg):
+    """Signed distance of ``(x, y)`` from the rectangle ``rg[:4] = (cx, cy, hx, hy)``."""
+    dx, dy = abs(x - rg[0]) - rg[2], abs(y - rg[1]) - rg[3]
+    ox, oy = max(dx, 0.0) + 1e-12, max(dy, 0.0) + 1e-12
+    return math.sqrt(ox * ox + oy * oy) + min(max(dx, dy), 0.0)
+
+
+@_jit
+def _centre_distance(x, y, rg):
+    vx, vy = x - rg[0], y - rg[1]
+    return math.sqrt(vx * vx + vy * vy)
+
+
+@_jit
+def _region_ok(x, y, rg):
+    return _footprint_distance(x, y, rg) >= rg[4] and _centre_distance(x, y, rg) <= rg[5]
+
+
+@_jit
+def _region_violation(x, y, rg):
+    """The loss's hinge (metres), each rule tightened by ``rg[6]``."""
+    keep = max(rg[4] + rg[6] - _footprint_distance(x, y, rg), 0.0)
+    return keep + max(_centre_distance(x, y, rg) - rg[5] + rg[6], 0.0)
+
+
+@_jit
+def _region_project(q, rg):
+    """``q[1], q[2]`` moved the least distance that puts them ``rg[7]`` inside the region
+    (:meth:`~robkinet.scenarios.Workstation.project_base`)."""
+    cx, cy, slack = rg[0], rg[1], rg[7]
+    x, y = q[1], q[2]
+    dx, dy = abs(x - cx) - rg[2], abs(y - cy) - rg[3]
+    need = rg[4] + slack - _footprint_distance(x, y, rg)
+    if need > 0:
+        sx = 1.0 if x >= cx else -1.0
+        sy = 1.0 if y >= cy else -1.0
+        if dx > 0 or dy > 0:  # outside the rectangle: along the clamped offset
+            ox, oy = max(dx, 0.0), max(dy, 0.0)
+            nrm = max(math.sqrt(ox * ox + oy * oy), 1e-300)
+            ex, ey = ox / nrm, oy / nrm
+        elif dx >= dy:  # inside: along the axis of the nearest side
+            ex, ey = 1.0, 0.0
+        else:
+            ex, ey = 0.0, 1.0
+        x, y = x + need * (sx * ex), y + need * (sy * ey)
+    vx, vy = x - cx, y - cy
+    r = math.sqrt(vx * vx + vy * vy)
+    limit = rg[5] - slack
+    if r > limit:
+        x, y = cx + vx * (limit / r), cy + vy * (limit / r)
+    q[1] = x
+    q[2] = y
+
+
+# -- the exact check -----------------------------------------------------------------------------
+@_jit
+def _limits(v, lo, hi):
+    """``(inside, violation)`` of ``v`` against ``lo``, ``hi``."""
+    inside, viol = True, 0.0
+    for j in range(v.shape[0]):
+        if not (v[j] >= lo[j] and v[j] <= hi[j]):
+            inside = False
+        viol += max(lo[j] - v[j], 0.0) + max(v[j] - hi[j], 0.0)
+    return inside, viol
+
+
+@_jit
+def check_joints(Q, T, pre, rk, rk2, ra, axis, prism, index, offset, tail, lo, hi, region,
+                 ptol, rtol, w):
+    """The exact check of answers ``Q (k, dof)`` that are the robot's joints against one
+    target ``T (4, 4)``: rows ``(ok, position error, rotation error, loss)``.
+
+    ``ok``: inside ``lo``/``hi``, position within ``ptol``, rotation within ``rtol`` (``rtol``
+    < 0: not required), the base inside ``region`` (``region`` empty: no such rule); loss:
+    ``position + w[0]·rotation + w[1]·limit violation + w[2]·region violation``.
+    """
+    k = Q.shape[0]
+    out = np.empty((k, 4))
+    Tq = np.empty((4, 4))
+    for i in range(k):
+        q = Q[i]
+        _fk(q, pre, rk, rk2, ra, prism, index, offset, tail, Tq)
+        pos, rot = _position_error(Tq, T), _rotation_error(Tq, T)
+        inside, viol = _limits(q, lo, hi)
+        ok = inside and pos <= ptol and (rtol < 0 or rot <= rtol)
+        loss = pos + w[0] * rot + w[1] * viol
+        if region.shape[0]:
+            ok = ok and _region_ok(q[1], q[2], region)
+            loss += w[2] * _region_violation(q[1], q[2], region)
+        out[i, 0] = 1.0 if ok else 0.0
+        out[i, 1] = pos
+        out[i, 2] = rot
+        out[i, 3] = loss
+    return out
+
+
+@_jit
+def _dh_link(th, a, d, ca, sa, A):
+    """``A`` = a standard DH link (:meth:`~robkinet.kinematics.DHChain.link_transforms`)."""
+    ct, st = math.cos(th), math.sin(th)
+    A[0, 0], A[0, 1], A[0, 2], A[0, 3] = ct, -st * ca, st * sa, a * ct
+    A[1, 0], A[1, 1], A[1, 2], A[1, 3] = st, ct * ca, -ct * sa, a * st
+    A[2, 0], A[2, 1], A[2, 2], A[2, 3] = 0.0, sa, ca, d
+    A[3, 0], A[3, 1], A[3, 2], A[3, 3] = 0.0, 0.0, 0.0, 1.0
+
+
+@_jit
+def _acos_clamped(x):
+    return math.acos(min(max(x, -1.0), 1.0))
+
+
+@_jit
+def _wrap(a):
+    return math.atan2(math.sin(a), math.cos(a))
+
+
+@_jit
+def _ur_ik(T, dh, Q):
+    """``Q (8, 6)`` = the clamped closed-form branches of :mod:`~robkinet.kinematics.ur_ik`
+    for ``T`` in the arm's base frame; ``dh (4, 6)``: a, d, cos α, sin α."""
+    a2, a3, d4, d6 = dh[0, 1], dh[0, 2], dh[1, 3], dh[1, 5]
+    px, py = T[0, 3], T[1, 3]
+    p5x, p5y = px - d6 * T[0, 2], py - d6 * T[1, 2]
+    r = math.sqrt(p5x * p5x + p5y * p5y + 1e-12)
+    psi = math.atan2(p5y, p5x)
+    phi = _acos_clamped(d4 / r)
+    A = np.empty((4, 4))
+    Ai = np.empty((4, 4))
+    M1 = np.empty((4, 4))
+    M2 = np.empty((4, 4))
+    T14 = np.empty((4, 4))
+    b = 0
+    for i1 in range(2):
+        t1 = psi + (1.0 if i1 == 0 else -1.0) * phi + HALF_PI
+        u0, u1 = math.sin(t1), -math.cos(t1)
+        c5 = ((px * u0 + py * u1 + T[2, 3] * 0.0) - d4) / d6
+        t5a = _acos_clamped(c5)
+        u6x = T[0, 0] * u0 + T[1, 0] * u1 + T[2, 0] * 0.0  # u in the flange frame
+        u6y = T[0, 1] * u0 + T[1, 1] * u1 + T[2, 1] * 0.0
+        _dh_link(t1, dh[0, 0], dh[1, 0], dh[2, 0], dh[3, 0], A)
+        _inverse(A, Ai)
+        _mul(Ai, T, M1)
+        for i5 in range(2):
+            s5 = 1.0 if i5 == 0 else -1.0
+            t5 = s5 * t5a
+            s5v = math.sin(t5)
+            sgn = s5 if s5v == 0 else (1.0 if s5v > 0 else -1.0)
+            t6 = math.atan2(-u6y * sgn, u6x * sgn)
+            _dh_link(t6, dh[0, 5], dh[1, 5], dh[2, 5], dh[3, 5], A)
+            _inverse(A, Ai)
+            _mul(M1, Ai, M2)
+            _dh_link(t5, dh[0, 4], dh[1, 4], dh[2, 4], dh[3, 4], A)
+            _inverse(A, Ai)
+            _mul(M2, Ai, T14)
+            x, y = T14[0, 3], T14[1, 3]
+            t3a = _acos_clamped((x * x + y * y - a2 * a2 - a3 * a3) / (2 * a2 * a3))
+            for i3 in range(2):
+                t3 = (1.0 if i3 == 0 else -1.0) * t3a
+                t2 = math.atan2(y, x) - math.atan2(a3 * math.sin(t3), a2 + a3 * math.cos(t3))
+                t4 = math.atan2(T14[1, 0], T14[0, 0]) - t2 - t3
+                Q[b, 0] = _wrap(t1)
+                Q[b, 1] = _wrap(t2)
+                Q[b, 2] = t3
+                Q[b, 3] = _wrap(t4)
+                Q[b, 4] = t5
+                Q[b, 5] = _wrap(t6)
+                b += 1
+
+
+@_jit
+def ur_ik_clamped(T, dh):
+    """All 8 clamped IK branches ``(8, 6)`` of a UR-type arm for ``T (4, 4)`` in its base frame
+    (:func:`~robkinet.kinematics.ur_ik.ur_ik_clamped`; branch ``4·i1 + 2·i5 + i3``);
+    ``dh (4, 6)``: rows a, d, cos α, sin α."""
+    Q = np.empty((8, 6))
+    _ur_ik(T, dh, Q)
+    return Q
+
+
+@_jit
+def check_base_ur(B, T, pre, rk, rk2, ra, axis, prism, index, offset, tail, arm_lo, arm_hi, dh,
+                  mount, lo, hi, region, ptol, rtol, w, branch_weight):
+    """The exact check of mobile bases ``B (k, 3)`` = (ψ, x, y) whose UR arm (the chain
+    ``pre … tail``, in its mount frame, mounted by ``mount``) is solved in closed form:
+    rows ``(ok, position error, rotation error, loss, the chosen branch (6))``.
+
+    The branch is the one of least ``position + branch_weight · rotation`` among those
+    inside ``arm_lo``/``arm_hi`` (none: branch 0), as
+    :meth:`~robkinet.scenarios.AmmrScenario.best_branch`; ``ok`` also needs the base inside
+    ``lo``/``hi`` and ``region``; loss as :func:`check_joints`'s (``w[1]`` unused).
+    """
+    k = B.shape[0]
+    out = np.empty((k, 4 + 6))
+    P = np.empty((4, 4))
+    M = np.empty((4, 4))
+    Mi = np.empty((4, 4))
+    Tl = np.empty((4, 4))
+    Tq = np.empty((4, 4))
+    Q = np.empty((8, 6))
+    for i in range(k):
+        psi, x, y = B[i, 0], B[i, 1], B[i, 2]
+        c, s = math.cos(psi), math.sin(psi)
+        P[0, 0], P[0, 1], P[0, 2], P[0, 3] = c, -s, 0.0, x
+        P[1, 0], P[1, 1], P[1, 2], P[1, 3] = s, c, 0.0, y
+        P[2, 0], P[2, 1], P[2, 2], P[2, 3] = 0.0, 0.0, 1.0, 0.0
+        P[3, 0], P[3, 1], P[3, 2], P[3, 3] = 0.0, 0.0, 0.0, 1.0
+        _mul(P, mount, M)
+        _inverse(M, Mi)
+        _mul(Mi, T, Tl)  # the target in the mount frame
+        _ur_ik(Tl, dh, Q)
+        best, bcost, bpos, brot, bin_ = 0, np.inf, 0.0, 0.0, False
+        for b in range(8):
+            _fk(Q[b], pre, rk, rk2, ra, prism, index, offset, tail, Tq)
+            pos, rot = _position_error(Tq, Tl), _rotation_error(Tq, Tl)
+            inside, _ = _limits(Q[b], arm_lo, arm_hi)
+            cost = pos + branch_weight * rot if inside else np.inf
+            if b == 0 or cost < bcost:  # the first least (torch's argmin)
+                best, bcost, bpos, brot, bin_ = b, cost, pos, rot, inside
+        base_inside, _ = _limits(B[i], lo, hi)
+        ok = base_inside and bin_ and bpos <= ptol and (rtol < 0 or brot <= rtol)
+        loss = bpos + w[0] * brot
+        if region.shape[0]:
+            ok = ok and _region_ok(x, y, region)
+            loss += w[2] * _region_violation(x, y, region)
+        out[i, 0] = 1.0 if ok else 0.0
+        out[i, 1] = bpos
+        out[i, 2] = brot
+        out[i, 3] = loss
+        for j in range(6):
+            out[i, 4 + j] = Q[best, j]
+    return out
+
+
+# -- Levenberg–Marquardt (refine._lm for one pair) ----------------------------------------------
+@_jit
+def _solve(A, b, x):
+    """``x`` = the solution of ``A x = b`` by LU with partial pivoting (``A``, ``b`` are
+    overwritten)."""
+    n = A.shape[0]
+    for k in range(n):
+        p, big = k, abs(A[k, k])
+        for i in range(k + 1, n):
+            if abs(A[i, k]) > big:
+                p, big = i, abs(A[i, k])
+        if p != k:
+            for j in range(n):
+                A[k, j], A[p, j] = A[p, j], A[k, j]
+            b[k], b[p] = b[p], b[k]
+        for i in range(k + 1, n):
+            f = A[i, k] / A[k, k]
+            for j in range(k + 1, n):
+                A[i, j] -= f * A[k, j]
+            b[i] -= f * b[k]
+    for i in range(n - 1, -1, -1):
+        s = b[i]
+        for j in range(i + 1, n):
+            s -= A[i, j] * x[j]
+        x[i] = s / A[i, i]
+
+
+@_jit
+def _step(J, r, lam, blocked, step):
+    """``step`` = ``−(JᵀJ + λI)⁻¹ Jᵀ r`` with the ``blocked`` columns of ``J`` zeroed."""
+    m, n = J.shape
+    A = np.empty((n, n))
+    g = np.empty(n)
+    for i in range(n):
+        for j in range(n):
+            s = 0.0
+            if not (blocked[i] or blocked[j]):
+                for k in range(m):
+                    s += J[k, i] * J[k, j]
+            A[i, j] = s + lam if i == j else s
+        s = 0.0
+        if not blocked[i]:
+            for k in range(m):
+                s += J[k, i] * r[k]
+        g[i] = -s
+    _solve(A, g, step)
+
+
+@_jit
+def _residual(T, Tt, rotation, r):
+    """``r`` = the pose residual (position error, then the rotation vector of ``Ttᵀ T``)."""
+    for i in range(3):
+        r[i] = T[i, 3] - Tt[i, 3]
+    if rotation:
+        E = np.empty((3, 3))
+        for i in range(3):
+            for j in range(3):
+                E[i, j] = Tt[0, i] * T[0, j] + Tt[1, i] * T[1, j] + Tt[2, i] * T[2, j]
+        phi = np.empty(3)
+        _log_so3(E, phi)
+        r[3] = phi[0]
+        r[4] = phi[1]
+        r[5] = phi[2]
+
+
+@_jit
+def _residual_jacobian(Jg, Tt, rotation, r, J):
+    """``J = ∂r/∂q`` from the geometric Jacobian ``Jg`` (:func:`robkinet.refine.residual_jacobian`)."""
+    n = Jg.shape[1]
+    for c in range(n):
+        for i in range(3):
+            J[i, c] = Jg[i, c]
+    if rotation:
+        Jl = np.empty((3, 3))
+        _left_jacobian_inv(r[3], r[4], r[5], Jl)
+        for c in range(n):
+            w0 = Tt[0, 0] * Jg[3, c] + Tt[1, 0] * Jg[4, c] + Tt[2, 0] * Jg[5, c]
+            w1 = Tt[0, 1] * Jg[3, c] + Tt[1, 1] * Jg[4, c] + Tt[2, 1] * Jg[5, c]
+            w2 = Tt[0, 2] * Jg[3, c] + Tt[1, 2] * Jg[4, c] + Tt[2, 2] * Jg[5, c]
+            for i in range(3):
+                J[3 + i, c] = Jl[i, 0] * w0 + Jl[i, 1] * w1 + Jl[i, 2] * w2
+
+
+@_jit
+def _project(q, lo, hi, turn, region):
+    """Joints clamped into their limits (a full-turn joint wrapped into them instead), then the
+    base moved into ``region`` (``refine._FullSpace.project``)."""
+    for j in range(q.shape[0]):
+        v = q[j]
+        if turn[j] and (v < lo[j] or v > hi[j]):
+            q[j] = lo[j] + (v - lo[j]) % TWO_PI
+        else:
+            q[j] = min(max(v, lo[j]), hi[j])
+    if region.shape[0]:
+        _region_project(q, region)
+
+
+@_jit
+def _sq(r):
+    s = 0.0
+    for i in range(r.shape[0]):
+        s += r[i] * r[i]
+    return s
+
+
+@_jit
+def lm(q0, Tt, pre, rk, rk2, ra, axis, prism, index, offset, tail, lo, hi, turn, region,
+       rotation, iterations, damping, ptol, rtol):
+    """:func:`robkinet.refine` 's Levenberg–Marquardt for one pair, in the robot's whole
+    configuration space: from ``q0 (dof,)``, projected first, towards ``Tt (4, 4)``, at most
+    ``iterations`` steps from damping ``damping``; stops once within ``ptol`` (and ``rtol``
+    where ``rotation``). ``turn``: joints wrapped instead of clamped; ``region``: the base's
+    rule (empty: none). Returns the refined ``q``."""
+    n = q0.shape[0]
+    m = 6 if rotation else 3
+    q = q0.copy()
+    _project(q, lo, hi, turn, region)
+    qn = np.empty(n)
+    lam = damping
+    T = np.empty((4, 4))
+    Jg = np.empty((6, n))
+    J = np.empty((m, n))
+    r = np.empty(m)
+    rn = np.empty(m)
+    step = np.empty(n)
+    blocked = np.zeros(n, dtype=np.bool_)
+    _jac(q, pre, rk, rk2, ra, axis, prism, index, offset, tail, T, Jg)
+    _residual(T, Tt, rotation, r)
+    _residual_jacobian(Jg, Tt, rotation, r, J)
+    for it in range(iterations):
+        if (math.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2]) <= ptol
+                and (not rotation or math.sqrt(r[3] * r[3] + r[4] * r[4] + r[5] * r[5]) <= rtol)):
+            break
+        blocked[:] = False
+        _step(J, r, lam, blocked, step)
+        # a joint on a limit that the step pushes further out is frozen and the step re-solved
+        # without it
+        anyb = False
+        for j in range(n):
+            if not turn[j] and ((q[j] <= lo[j] + 1e-9 and step[j] < 0)
+                                or (q[j] >= hi[j] - 1e-9 and step[j] > 0)):
+                blocked[j] = True
+                anyb = True
+        if anyb:
+            _step(J, r, lam, blocked, step)
+            for j in range(n):
+                if blocked[j]:
+                    step[j] = 0.0
+        for j in range(n):
+            qn[j] = q[j] + step[j]
+        _project(qn, lo, hi, turn, region)
+        _fk(qn, pre, rk, rk2, ra, prism, index, offset, tail, T)
+        _residual(T, Tt, rotation, rn)
+        if _sq(rn) < _sq(r):
+            lam = max(lam / 10, 1e-12)
+            q[:] = qn
+            r[:] = rn
+            if it < iterations - 1:  # the last step needs no Jacobian
+                _jac(q, pre, rk, rk2, ra, axis, prism, index, offset, tail, T, Jg)
+                _residual_jacobian(Jg, Tt, rotation, r, J)
+        else:
+            lam = min(lam * 10, 1e6)
+    return q

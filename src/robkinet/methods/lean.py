@@ -1,0 +1,413 @@
+"""The batch-1 fast path of :meth:`NetworkSampler.sample <robkinet.methods.Sampler.sample>`.
+
+At batch 1 nearly all of ``sample()``'s time is torch's per-operation overhead (hundreds of
+operations at 1–4 µs each), not arithmetic. For one CPU target (``targets`` of shape
+``(1, 4, 4)``, ``attempts=1``) a sampler whose scenario and robot describe themselves to the
+compiled kernels (:meth:`~robkinet.scenarios.Scenario.kernel_spec`,
+:meth:`~robkinet.kinematics.Chain.kernel_spec`) answers here instead:
+
+* validation once, on 16 Python floats (a hair stricter than
+  :func:`~robkinet.validation.check_poses`: whatever it refuses, and anything unusual — another
+  type, shape, dtype or device — takes the ordinary path, which raises the documented error);
+* the features, the MLP (float32, from the network's own weights, shared, not copied) and the
+  bounded head in numpy;
+* the exact check of every head in float64, the ranking, the refinement (Levenberg–Marquardt
+  from the best head, then the other heads best first) and its re-check in numba kernels
+  (:mod:`robkinet.kinematics.kernels`).
+
+It returns what the ordinary path returns — the same types, dtypes and shapes, answers in the
+targets' dtype inside :meth:`~robkinet.scenarios.Scenario.inside_limits`, ``ok`` from a float64
+check — and hands the rare target that every refined head misses (the random restarts) to the
+ordinary path. The answers agree with it to rounding: float32 sums in another order and
+transcendental functions a unit in the last place apart (``tests/test_lean.py``: ≤ 1e-5 rad
+where both pick the same head, identical ``ok``).
+
+Without numba (``pip install 'robkinet[fast]'``), for a scenario with a collision model, a
+network or scenario of a kind the kernels do not cover, or with ``ROBKINET_LEAN=0`` in the
+environment, ``sample()`` always takes the ordinary torch path; so it does inside
+:func:`disabled` (the reference the tests compare against).
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+import os
+import threading
+import warnings
+from contextlib import contextmanager
+
+import numpy as np
+import torch
+
+from .. import refine as refinement
+from ..nn import BoundedHead, ConfigNet
+
+__all__ = ["ENV", "Plan", "available", "disabled", "enabled", "plan", "calls"]
+
+#: environment variable: ``ROBKINET_LEAN=0`` turns the fast path off (read at import)
+ENV = "ROBKINET_LEAN"
+#: how many ``sample()`` calls the fast path answered (``"lean"``), and how many it handed to
+#: the ordinary path after refining (``"handed_over"``: a target every refined head misses,
+#: for the random restarts)
+calls = {"lean": 0, "handed_over": 0}
+
+_ENV_ON = os.environ.get(ENV, "1").strip() != "0"
+_off = 0  # depth of disabled() contexts, process-wide
+_lock = threading.Lock()
+_kernels = None  # the kernels module once imported, False when numba is missing or fails
+
+#: the activations the numpy MLP computes (float32), by module type
+def _silu(x: np.ndarray) -> np.ndarray:
+    """``x / (1 + exp(-x))`` (torch's SiLU), in place of a temporary."""
+    t = np.negative(x)
+    np.exp(t, out=t)
+    t += np.float32(1.0)
+    return np.divide(x, t, out=t)
+
+
+_ACTIVATIONS = {
+    torch.nn.SiLU: _silu,
+    torch.nn.ReLU: lambda x: np.maximum(x, np.float32(0.0)),
+    torch.nn.Tanh: np.tanh,
+}
+_F64_MAX = float(np.finfo(np.float64).max)
+
+
+def enabled() -> bool:
+    """Whether ``sample()`` tries the fast path now (not switched off by :data:`ENV` or
+    :func:`disabled`)."""
+    return _ENV_ON and _off == 0
+
+
+@contextmanager
+def disabled():
+    """Within this block every ``sample()`` takes the ordinary torch path (process-wide)."""
+    global _off
+    with _lock:
+        _off += 1
+    try:
+        yield
+    finally:
+        with _lock:
+            _off -= 1
+
+
+def available() -> bool:
+    """Whether the compiled kernels can be used (numba installed and importable)."""
+    return _load_kernels() is not None
+
+
+def _load_kernels():
+    global _kernels
+    if _kernels is None:
+        try:
+            from ..kinematics import kernels as module
+        except ImportError:  # numba is an optional extra
+            module = False
+        except Exception as exc:  # noqa: BLE001 - a broken numba install: run without it
+            warnings.warn(f"robkinet: the fast batch-1 path is off, its kernels failed to load "
+                          f"({type(exc).__name__}: {exc})", RuntimeWarning, stacklevel=3)
+            module = False
+        _kernels = module
+    return _kernels or None
+
+
+def plan(sampler) -> Plan | None:
+    """The fast path's plan for a built network sampler (its network, scenario and robot as
+    numpy arrays and kernel constants), or ``None`` where it does not apply."""
+    if not enabled():
+        return None
+    k = _load_kernels()
+    if k is None:
+        return None
+    spec = sampler.scenario.kernel_spec()
+    if spec is None or sampler.scenario.collision is not None:
+        return None
+    device = sampler.device
+    if device is not None and torch.device(device).type != "cpu":
+        return None
+    try:
+        return Plan(sampler.net, sampler.scenario, spec, k)
+    except _Unsupported:
+        return None
+
+
+class _Unsupported(Exception):
+    """The network or scenario is of a kind the fast path does not compute."""
+
+
+class Plan:
+    """One sampler's network, head, check and refinement in numpy and kernel form.
+
+    Built by :func:`plan`; :meth:`sample` answers one target or returns ``None`` (then the
+    caller takes the ordinary path). The weights are views of the network's parameters, so
+    in-place updates show through; :meth:`current` tells whether the parameters are still the
+    ones it was built from.
+    """
+
+    def __init__(self, net, scenario, spec, kernels):
+        if type(net) is not ConfigNet or type(net.head) is not BoundedHead:
+            raise _Unsupported  # what it computes is ConfigNet's forward
+        self.net, self.k, self.spec = net, kernels, spec
+        self.heads, head = net.heads, net.head
+        self.out_dim = head.out_dim
+        if self.out_dim != scenario.out_dim or spec.kind not in ("joints", "base-ur"):
+            raise _Unsupported
+        # -- the MLP: Linear, activation, …, Linear, float32 on the CPU
+        layers = list(net.body)
+        self.params = [p for m in layers for p in m.parameters(recurse=False)]
+        if not self.params or any(p.dtype != torch.float32 or p.device.type != "cpu"
+                                  for p in self.params):
+            raise _Unsupported
+        self.layers = []
+        for i, m in enumerate(layers):
+            if i % 2 == 0:
+                if type(m) is not torch.nn.Linear or m.bias is None:
+                    raise _Unsupported
+                self.layers.append((m.weight.detach().numpy(), m.bias.detach().numpy(), None))
+            elif type(m) in _ACTIVATIONS:
+                w, b, _ = self.layers[-1]
+                self.layers[-1] = (w, b, _ACTIVATIONS[type(m)])
+            else:
+                raise _Unsupported
+        if len(layers) % 2 == 0 or self.layers[-1][2] is not None:
+            raise _Unsupported
+        self.ptrs = [p.data_ptr() for p in self.params]
+        # -- the head (BoundedHead.forward)
+        if head.bound not in ("sin", "tanh", "clamp"):
+            raise _Unsupported
+        self.bound, self.raw_dim = head.bound, head.raw_dim
+        ang_out, sin_col, cos_col, bnd_out, bnd_col, j = [], [], [], [], [], 0
+        for i, a in enumerate(head.angular):
+            if a:
+                ang_out.append(i)
+                cos_col.append(j)
+                sin_col.append(j + 1)
+                j += 2
+            else:
+                bnd_out.append(i)
+                bnd_col.append(j)
+                j += 1
+        # raw columns gathered as [sin parts | cos parts | bounded]; the answers computed as
+        # [angles | bounded], then put in output order
+        self.n_ang = len(ang_out)
+        self.gather = np.array(sin_col + cos_col + bnd_col, dtype=np.int64)
+        order = np.argsort(np.array(ang_out + bnd_out))
+        self.order = None if (order == np.arange(len(order))).all() else order
+        mid = head.mid.detach().numpy()
+        shift = [k for k, i in enumerate(ang_out) if not head.periodic[i]]  # about mid-range
+        self.shift_mid = mid[ang_out][shift] if shift else None
+        self.shift = (slice(shift[0], shift[-1] + 1) if shift == list(range(shift[0], shift[-1] + 1))
+                      else np.array(shift, dtype=np.int64)) if shift else None
+        self.b_mid, self.b_half = mid[bnd_out], head.half_range.detach().numpy()[bnd_out]
+        self.h_lo, self.h_hi = head.lower.detach().numpy(), head.upper.detach().numpy()
+        self.through = np.array([a and not p for p, a in zip(head.periodic, head.angular,
+                                                              strict=True)])
+        self.plain_clamp = head.bound != "clamp" and tuple(head.angular) == tuple(head.periodic)
+        # -- answers: inside the limits as each dtype holds them (Scenario.inside_limits)
+        self.inward = {}
+        for dt, npdt in ((torch.float32, np.float32), (torch.float64, np.float64)):
+            inf = torch.full((self.out_dim,), math.inf, dtype=dt)
+            self.inward[npdt] = (scenario.inside_limits(-inf).numpy().copy(),
+                                 scenario.inside_limits(inf).numpy().copy())
+        # -- features
+        if spec.features == "pose" and len(spec.feature_params) == 6:
+            c = np.array(spec.feature_params[:3], dtype=np.float64)
+            s = np.array(spec.feature_params[3:], dtype=np.float64)
+            self.f_pose = {np.float32: (c.astype(np.float32), s.astype(np.float32)),
+                           np.float64: (c, s)}
+        elif spec.features in ("planar-polar", "planar-xy") and len(spec.feature_params) == 2:
+            reach, far = (float(v) for v in spec.feature_params)
+            self.f_planar = (far * reach, reach)
+        else:
+            raise _Unsupported
+        if len(self.features(np.eye(4, dtype=np.float32))) != self.layers[0][0].shape[1]:
+            raise _Unsupported
+        # -- the check (float64, exact limits) and the refinement's constants
+        as64 = lambda x: np.ascontiguousarray(np.array(x, dtype=np.float64))  # noqa: E731
+        self.lo, self.hi = as64(scenario.lower.numpy()), as64(scenario.upper.numpy())
+        self.ptol = float(spec.position_tolerance)
+        self.rot = spec.rotation_tolerance is not None
+        self.rtol = float(spec.rotation_tolerance) if self.rot else -1.0
+        self.w = as64(spec.loss_weights)
+        self.region = as64(spec.region if spec.region is not None else [])
+        self.chain = kernels.chain_arrays(spec.chain)
+        self.c_lo, self.c_hi = as64(spec.chain.lower), as64(spec.chain.upper)
+        self.turn = np.array(spec.chain.revolute, dtype=np.bool_) & (
+            (self.c_hi - self.c_lo) >= 2 * math.pi - 1e-9)
+        if spec.kind == "base-ur":
+            arm = spec.arm
+            if arm is None or self.out_dim != 3:
+                raise _Unsupported
+            self.arm = kernels.chain_arrays(arm.chain)
+            self.a_lo, self.a_hi = as64(arm.chain.lower), as64(arm.chain.upper)
+            dh = torch.tensor(arm.dh, dtype=torch.float64).view(3, 6)
+            self.dh = as64(torch.stack([dh[0], dh[1], torch.cos(dh[2]), torch.sin(dh[2])]).numpy())
+            self.mount = as64(np.reshape(arm.mount, (4, 4)))
+            self.branch_w = float(arm.rotation_weight)
+        defaults = inspect.signature(refinement.refine).parameters
+        self.lm_options = tuple(defaults[n].default for n in
+                                ("iterations", "damping", "position_tol", "rotation_tol"))
+
+    def current(self, net) -> bool:
+        """Whether ``net`` is the network this plan was built from, with the same parameter
+        storage (``net.to(...)``, a replaced parameter: no)."""
+        return net is self.net and [p.data_ptr() for p in self.params] == self.ptrs
+
+    # -- answering ---------------------------------------------------------------------
+    def sample(self, targets, refine: bool = False):
+        """``sample(targets, refine=refine)`` for one CPU target ``(1, 4, 4)``: ``(configs
+        (1, out_dim), ok (1,))``, or ``None`` — take the ordinary path."""
+        a = _target(targets)
+        if a is None:
+            return None
+        T = a.astype(np.float64)
+        cand = self.propose(a)  # (heads, out_dim) in the targets' dtype
+        res, arm = self.check(cand, T)
+        ok = res[:, 0] != 0
+        score = self.scores(ok, res[:, 3]) if self.heads > 1 else [0.0]
+        b = min(range(len(score)), key=score.__getitem__)  # Sampler.rank's first: the first least
+        best, passed = cand[b], bool(ok[b])
+        if refine:
+            ref, ref_ok = self.refined(cand[b], T, arm, b)
+            if ref_ok or not passed:  # keep an original answer that passed and its refinement does not
+                best = ref
+            passed = passed or ref_ok
+            for j in sorted(range(len(score)), key=score.__getitem__)[1:] if not passed else ():
+                ref, ref_ok = self.refined(cand[j], T, arm, j)
+                if ref_ok:
+                    best, passed = ref, True
+                    break
+            if not passed:  # every head missed: the random restarts run in the ordinary path
+                calls["handed_over"] += 1
+                return None
+        calls["lean"] += 1
+        return torch.from_numpy(best.reshape(1, -1).copy()), torch.from_numpy(np.array([passed]))
+
+    def propose(self, a: np.ndarray) -> np.ndarray:
+        """Every head's answer ``(heads, out_dim)`` for the target ``a (4, 4)``, in ``a``'s
+        dtype inside the limits (``NetworkSampler.propose_many``)."""
+        x = self.features(a).astype(np.float32, copy=False)
+        for w, b, act in self.layers:
+            x = w @ x + b
+            if act is not None:
+                x = act(x)
+        q = self.head(x.reshape(self.heads, self.raw_dim)).astype(a.dtype, copy=False)
+        lo, hi = self.inward[a.dtype.type]
+        return np.minimum(np.maximum(q, lo), hi)
+
+    def features(self, a: np.ndarray) -> np.ndarray:
+        """``Scenario.features_unchecked`` of one target, in its dtype."""
+        dt = a.dtype.type
+        if self.spec.features == "pose":
+            c, s = self.f_pose[dt]
+            return np.concatenate([(a[:3, 3] - c) / s, a[:3, 0], a[:3, 2]])
+        # scalar arithmetic in the targets' dtype, operation for operation as torch does it
+        far_reach, reach = self.f_planar
+        x, y = a[0, 3], a[1, 3]
+        amax = max(abs(x), abs(y))
+        one = dt(1.0)
+        # torch's ``far_reach / amax`` is ``reciprocal(amax) * far_reach``; clamped at 1
+        pull = min(one / amax * dt(far_reach), one) if amax != 0 else one
+        x, y = x * pull / dt(reach), y * pull / dt(reach)
+        if self.spec.features == "planar-xy":
+            return np.array([x, y], dtype=dt)
+        if dt is np.float32:  # torch's float32 norm: fma(y, y, x·x)
+            r = np.sqrt(np.float32(float(y) * float(y) + float(x * x)))
+        else:
+            r = np.sqrt(x * x + y * y)
+        d = max(r, dt(1e-9))
+        edge = np.sqrt(max(one - r, dt(0.0)) + dt(1e-12))
+        return np.array([x, y, x / d, y / d, r, edge], dtype=dt)
+
+    def head(self, raw: np.ndarray) -> np.ndarray:
+        """``BoundedHead.forward`` of raw outputs ``(heads, raw_dim)`` (float32)."""
+        g = raw.take(self.gather, axis=1)
+        na = self.n_ang
+        q = np.empty((raw.shape[0], self.out_dim), dtype=np.float32)
+        if na:  # atan2 in float64, rounded: torch's float32 atan2 is within 1 ulp of it
+            q[:, :na] = np.arctan2(g[:, :na].astype(np.float64), g[:, na : 2 * na].astype(np.float64))
+            if self.shift_mid is not None:
+                q[:, self.shift] += self.shift_mid
+        if na < self.out_dim:
+            u = g[:, 2 * na :]
+            if self.bound == "sin":
+                u = np.sin(u)
+            elif self.bound == "tanh":
+                u = np.tanh(u)
+            q[:, na:] = self.b_mid + self.b_half * u
+        if self.order is not None:
+            q = q.take(self.order, axis=1)
+        clamped = np.minimum(np.maximum(q, self.h_lo), self.h_hi)
+        if self.plain_clamp:
+            return clamped
+        through = q + (clamped - q)  # the straight-through clamp, bit for bit
+        return through if self.bound == "clamp" else np.where(self.through, through, clamped)
+
+    def check(self, cand: np.ndarray, T: np.ndarray):
+        """The float64 check of answers ``cand (k, out_dim)``: rows ``(ok, position error,
+        rotation error, loss)`` and, for a base answered by the arm's closed form, the arms
+        ``(k, 6)`` (else ``None``)."""
+        Q = np.ascontiguousarray(cand, dtype=np.float64)
+        k = self.k
+        if self.spec.kind == "joints":
+            return k.check_joints(Q, T, *self.chain, self.lo, self.hi, self.region, self.ptol,
+                                  self.rtol, self.w), None
+        res = k.check_base_ur(Q, T, *self.arm, self.a_lo, self.a_hi, self.dh, self.mount, self.lo,
+                              self.hi, self.region, self.ptol, self.rtol, self.w, self.branch_w)
+        return res, res[:, 4:]
+
+    @staticmethod
+    def scores(ok: np.ndarray, loss: np.ndarray) -> list[float]:
+        """``Sampler.rank``'s score of each head: its loss (NaN last), plus 1e6 where it fails;
+        a stable sort of them is the ranking (passing heads first, then by loss, ties in head
+        order)."""
+        score = []
+        for passed, v in zip(ok.tolist(), loss.tolist(), strict=True):
+            if not -_F64_MAX <= v <= _F64_MAX:  # torch.nan_to_num(nan=inf)
+                v = math.inf if v != v else math.copysign(_F64_MAX, v)
+            score.append(v if passed else v + 1e6)
+        return score
+
+    def refined(self, c: np.ndarray, T: np.ndarray, arm, j: int) -> tuple[np.ndarray, bool]:
+        """``refine_answers`` for one answer ``c`` (head ``j``): the refined answer in ``c``'s
+        dtype and whether it passes the check."""
+        q = c.astype(np.float64)
+        if arm is not None:  # the whole body: the base with its best closed-form branch
+            q = np.concatenate([q, arm[j]])
+        iterations, damping, ptol, rtol = self.lm_options
+        q = self.k.lm(q, T, *self.chain, self.c_lo, self.c_hi, self.turn, self.region, self.rot,
+                      iterations, damping, ptol, rtol)
+        lo, hi = self.inward[c.dtype.type]
+        out = np.minimum(np.maximum(q[: self.out_dim].astype(c.dtype), lo), hi)
+        return out, bool(self.check(out[None], T)[0][0, 0])
+
+
+def _target(t) -> np.ndarray | None:
+    """The one target ``(4, 4)`` as a numpy array in its dtype, where ``sample()``'s checks and
+    :func:`~robkinet.validation.check_poses` surely pass it (a hair stricter than they are);
+    else ``None``."""
+    if type(t) is not torch.Tensor or not t.is_cpu or t.shape != (1, 4, 4):
+        return None
+    if t.dtype is not torch.float32 and t.dtype is not torch.float64:
+        return None
+    try:
+        a = (t.detach() if t.requires_grad else t).numpy()[0]
+    except (RuntimeError, TypeError):  # e.g. a tensor with its negative bit set
+        return None
+    f = a.ravel().tolist()
+    total = sum(f)
+    if total - total != 0:  # NaN or inf (or values whose sum overflows)
+        return None
+    if not (abs(f[12]) <= 0.9e-6 and abs(f[13]) <= 0.9e-6 and abs(f[14]) <= 0.9e-6
+            and abs(f[15] - 1.0) <= 1.0e-5):
+        return None
+    r00, r01, r02, x, r10, r11, r12, y, r20, r21, r22, z = f[:12]
+    if max(abs(r00 * r00 + r10 * r10 + r20 * r20 - 1.0), abs(r01 * r01 + r11 * r11 + r21 * r21 - 1.0),
+           abs(r02 * r02 + r12 * r12 + r22 * r22 - 1.0), abs(r00 * r01 + r10 * r11 + r20 * r21),
+           abs(r00 * r02 + r10 * r12 + r20 * r22), abs(r01 * r02 + r11 * r12 + r21 * r22)) > 0.99e-4:
+        return None
+    if max(abs(x), abs(y), abs(z)) >= 3e38:  # beyond float32, which the network works in
+        return None
+    return np.ascontiguousarray(a)

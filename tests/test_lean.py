@@ -1,0 +1,376 @@
+"""The batch-1 fast path (robkinet.methods.lean + robkinet.kinematics.kernels): it answers what
+the ordinary torch path answers, raises what it raises, and is really taken."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import robkinet as rk
+from robkinet.kinematics import DHChain
+from robkinet.methods import lean
+from robkinet.pretrained import PRETRAINED_NAMES
+from robkinet.scenarios import HELD_OUT_SEED, Planar2
+from robkinet.scenarios.base import ScenarioKernelSpec
+
+N_TARGETS = 100
+SRC = str(Path(__file__).resolve().parents[1] / "src")
+
+
+@pytest.fixture(scope="module")
+def samplers():
+    cache = {}
+
+    def get(name):
+        if name not in cache:
+            cache[name] = rk.pretrained(name)
+        return cache[name]
+
+    return get
+
+
+def _fast(sampler, t, refine):
+    """``sample`` through the fast path; fails unless the fast path answered."""
+    before = lean.calls["lean"]
+    out = sampler.sample(t, refine=refine)
+    return out, lean.calls["lean"] - before
+
+
+# -- parity with the ordinary path -------------------------------------------------------------
+@pytest.mark.parametrize("name", PRETRAINED_NAMES)
+def test_the_fast_path_answers_what_the_torch_path_answers(name, samplers):
+    pytest.importorskip("numba")
+    torch.set_num_threads(1)
+    s = samplers(name)
+    T64 = s.scenario.sample_targets(N_TARGETS, seed=HELD_OUT_SEED, dtype=torch.float64)
+    report = []
+    for dtype in (torch.float32, torch.float64):
+        T = T64.to(dtype)
+        same_head, taken, handed_over = 0, {False: 0, True: 0}, 0
+        worst = {False: 0.0, True: 0.0}
+        for i in range(N_TARGETS):
+            t = T[i : i + 1]
+            with lean.disabled():
+                ref = {r: s.sample(t, refine=r) for r in (False, True)}
+                heads = s.propose_many(t, s.heads)[0]  # every head, as the torch path has them
+            torch_head = int((heads - ref[False][0]).abs().amax(-1).argmin())
+            assert torch.equal(heads[torch_head], ref[False][0][0])
+            got = {}
+            for r in (False, True):
+                before = dict(lean.calls)
+                got[r] = s.sample(t, refine=r)
+                taken[r] += lean.calls["lean"] - before["lean"]
+                handed_over += lean.calls["handed_over"] - before["handed_over"]
+                (q, ok), (q_ref, ok_ref) = got[r], ref[r]
+                assert type(q) is torch.Tensor and q.dtype == q_ref.dtype == dtype
+                assert q.shape == q_ref.shape == (1, s.scenario.out_dim) and q.is_contiguous()
+                assert ok.dtype == ok_ref.dtype == torch.bool and ok.shape == ok_ref.shape == (1,)
+                assert not q.requires_grad
+                assert bool(ok) == bool(ok_ref), f"{name} {dtype} target {i} refine={r}: ok differs"
+                lo, hi = s.scenario.limits_like(q.double())
+                assert bool(((q.double() >= lo) & (q.double() <= hi)).all())  # inside in float64
+                assert bool(ok) == bool(s.scenario.check(q, t).ok)  # ok is the float64 check
+            lean_head = int((heads - got[False][0]).abs().amax(-1).argmin())
+            if lean_head == torch_head:
+                same_head += 1
+                for r in (False, True):
+                    d = float((got[r][0].double() - ref[r][0].double()).abs().max())
+                    worst[r] = max(worst[r], d)
+                    assert d <= 1e-5, f"{name} {dtype} target {i} refine={r}: |dq| = {d:.2e} rad"
+        report.append(f"{dtype}: same head {same_head}/{N_TARGETS}, max |dq| {worst[False]:.1e} "
+                      f"/ refined {worst[True]:.1e}, handed_over {handed_over}")
+        assert same_head >= 0.98 * N_TARGETS, report[-1]
+        assert taken[False] == N_TARGETS, f"the fast path answered {taken[False]} of {N_TARGETS}"
+        assert taken[True] + handed_over == N_TARGETS and taken[True] >= 0.95 * N_TARGETS
+    print(f"{name}: " + "; ".join(report))
+
+
+def test_the_fast_path_is_taken_only_for_one_cpu_target_and_one_attempt(samplers):
+    pytest.importorskip("numba")
+    s = samplers("planar2")
+    T = s.scenario.sample_targets(3, seed=1)
+    for call in (lambda: s.sample(T), lambda: s.sample(T[:1], attempts=2),
+                 lambda: s.sample_many(T[:1], 1), lambda: s.sample(T[:1].tolist())):
+        before = dict(lean.calls)
+        call()
+        assert lean.calls["lean"] == before["lean"]
+    (_, _), taken = _fast(s, T[:1], False)
+    assert taken == 1
+    with lean.disabled():
+        (_, _), taken = _fast(s, T[:1], False)
+    assert taken == 0 and lean.enabled()
+    # out of reach: every refined head misses, the random restarts run in the torch path
+    far = s.scenario.target_from_values([0.9, 0.1]).float()
+    before = dict(lean.calls)
+    q, ok = s.sample(far, refine=True)
+    assert lean.calls["lean"] == before["lean"] and lean.calls["handed_over"] == before["handed_over"] + 1
+    with lean.disabled():
+        q_ref, ok_ref = s.sample(far, refine=True)
+    assert torch.equal(q, q_ref) and torch.equal(ok, ok_ref) and not bool(ok)
+
+
+@pytest.mark.parametrize("scenario", ["planar2", "ammr-wbc"])
+@pytest.mark.parametrize("bound, activation, angular, heads",
+                         [("sin", "silu", True, 3), ("tanh", "relu", False, 1),
+                          ("clamp", "tanh", True, 2), ("clamp", "gelu", True, 1)])
+def test_every_network_configuration_agrees_or_falls_back(scenario, bound, activation, angular,
+                                                           heads):
+    """Untrained networks of each head bound and activation (GELU has no numpy twin here: the
+    ordinary path answers); refined only on planar2 (elsewhere an untrained network's misses
+    all go to the random restarts, slow in torch)."""
+    pytest.importorskip("numba")
+    scn = rk.scenario(scenario)
+    cfg = rk.TrainConfig(hidden=(32, 32), bound=bound, activation=activation, angular=angular,
+                         heads=heads)
+    s = rk.make_sampler("robkinet").setup(scn, cfg)
+    T = scn.sample_targets(10, seed=9)
+    answered = 0
+    for i in range(len(T)):
+        for refine in (False, True) if scenario == "planar2" else (False,):
+            (q, ok), taken = _fast(s, T[i : i + 1], refine)
+            answered += taken
+            with lean.disabled():
+                q_ref, ok_ref = s.sample(T[i : i + 1], refine=refine)
+            assert torch.equal(ok, ok_ref) and q.dtype == q_ref.dtype
+            if not refine:  # refined answers of an untrained network may end in other solutions
+                assert float((q - q_ref).abs().max()) <= 1e-5
+    assert (answered == 0) if activation == "gelu" else (answered >= len(T))
+
+
+# -- invalid input: the same errors --------------------------------------------------------------
+def _bad_inputs(T):
+    one = T[:1]
+    nan = one.clone()
+    nan[0, 0, 3] = float("nan")
+    inf = one.clone()
+    inf[0, 1, 1] = float("inf")
+    row = one.clone()
+    row[0, 3, 0] = 0.5
+    skew = one.clone()
+    skew[0, :3, 0] *= 1.001
+    huge = one.double().clone()
+    huge[0, 0, 3] = 1e300
+    return {"nan": nan, "inf": inf, "bottom row": row, "not orthonormal": skew, "shape (4, 4)": one[0],
+            "shape (1, 3, 4)": one[:, :3], "float16": one.half(), "bfloat16": one.bfloat16(),
+            "int64": one.long(), "bool": one.bool(), "list": one.tolist(), "numpy": one.numpy(),
+            "requires_grad": one.clone().requires_grad_(True), "huge float64": huge,
+            "empty": T[:0], "string": "target"}
+
+
+def _outcome(fn):
+    try:
+        q, ok = fn()
+    except Exception as exc:  # noqa: BLE001 - the error itself is the outcome compared
+        return f"{type(exc).__name__}: {exc}"
+    return (q.dtype, tuple(q.shape), q.tolist(), ok.tolist())
+
+
+@pytest.mark.parametrize("name", ["planar2", "panda"])
+def test_invalid_input_gives_the_same_error_as_the_torch_path(name, samplers):
+    pytest.importorskip("numba")
+    s = samplers(name)
+    T = s.scenario.sample_targets(2, seed=3)
+    for what, x in _bad_inputs(T).items():
+        for refine in (False, True):
+            with lean.disabled():
+                want = _outcome(lambda: s.sample(x, refine=refine))  # noqa: B023
+            got = _outcome(lambda: s.sample(x, refine=refine))  # noqa: B023
+            if isinstance(want, str) or isinstance(got, str):
+                assert got == want, f"{what}: {got} != {want}"
+            else:
+                assert got[:2] == want[:2] and got[3] == want[3], what
+                assert np.allclose(got[2], want[2], atol=1e-5), what
+    for kwargs in ({"attempts": 0}, {"attempts": True}, {"attempts": 1.0}):
+        with lean.disabled():
+            want = _outcome(lambda: s.sample(T[:1], **kwargs))  # noqa: B023
+        assert _outcome(lambda: s.sample(T[:1], **kwargs)) == want  # noqa: B023
+        assert want.startswith("InvalidInputError")
+
+
+# -- kernels against the torch chains ------------------------------------------------------------
+PRISMATIC_URDF = """<robot name="slider">
+  <link name="base"/><link name="a"/><link name="b"/><link name="c"/><link name="tip"/>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="a"/>
+    <origin xyz="0.1 0 0.2" rpy="0.3 -0.2 0.1"/><axis xyz="0 0.6 0.8"/>
+    <limit lower="-2" upper="2" effort="1" velocity="1"/></joint>
+  <joint name="j2" type="prismatic"><parent link="a"/><child link="b"/>
+    <origin xyz="0 0.3 0" rpy="0 0.5 0"/><axis xyz="1 0 0"/>
+    <limit lower="-0.2" upper="0.4" effort="1" velocity="1"/></joint>
+  <joint name="fixed" type="fixed"><parent link="b"/><child link="c"/>
+    <origin xyz="0 0 0.15" rpy="0.2 0 0"/></joint>
+  <joint name="j3" type="continuous"><parent link="c"/><child link="tip"/>
+    <origin xyz="0.05 0 0" rpy="0 0 0.4"/><axis xyz="0 0 1"/></joint>
+</robot>"""
+
+
+def _chains(tmp_path):
+    pytest.importorskip("pytorch_kinematics")
+    panda = ("example-robot-data:panda_description/urdf/panda.urdf", "panda_hand")
+    (tmp_path / "slider.urdf").write_text(PRISMATIC_URDF)
+    return {
+        "planar": rk.robot("planar2"),
+        "dh": rk.robot("ur10e"),
+        "dh-modified": DHChain([0.0, 0.2, 0.1, 0.3], [0.1, 0.0, 0.2, 0.05], [0.3, -1.2, 0.7, 0.0],
+                               [-3.0] * 4, [3.0] * 4, offset=[0.1, 0.0, -0.2, 0.3], modified=True),
+        "dh-offsets": DHChain([0.0, 0.4, 0.3], [0.2, 0.0, 0.1], [1.5708, 0.0, -0.4], [-3.0] * 3,
+                              [3.0] * 3, offset=[0.2, -0.7, 0.1]),
+        "mobile-dh": rk.robot("ammr9"),
+        "urdf": rk.robot_from_urdf(*panda),
+        "urdf-prismatic": rk.robot_from_urdf(tmp_path / "slider.urdf", "tip"),
+        "mobile-urdf": rk.robot_from_urdf(*panda, mobile=True, mount_height=0.3),
+    }
+
+
+def test_kernel_fk_and_jacobian_match_every_chain_type_to_1e_12(tmp_path):
+    pytest.importorskip("numba")
+    from robkinet.kinematics import kernels
+
+    for name, chain in _chains(tmp_path).items():
+        spec = chain.kernel_spec()
+        assert spec is not None and spec.kind == "product", name
+        arrays = kernels.chain_arrays(spec)
+        g = torch.Generator().manual_seed(0)
+        lo, hi = chain.joint_limits
+        q = lo + (hi - lo) * torch.rand(40, chain.dof, generator=g, dtype=torch.float64)
+        T_ref, J_ref = chain.jacobian(q)
+        T_fk = np.stack([kernels.forward(row, *arrays) for row in q.numpy()])
+        TJ = [kernels.jacobian(row, *arrays) for row in q.numpy()]
+        assert np.abs(T_fk - chain.forward(q).numpy()).max() <= 1e-12, name
+        assert np.abs(np.stack([t for t, _ in TJ]) - T_ref.numpy()).max() <= 1e-12, name
+        assert np.abs(np.stack([j for _, j in TJ]) - J_ref.numpy()).max() <= 1e-12, name
+    # the test can fail: a wrong constant shows
+    spec = rk.robot("ur10e").kernel_spec()
+    arrays = list(kernels.chain_arrays(spec))
+    arrays[0] = arrays[0].copy()
+    arrays[0][2, 0, 3] += 1e-9
+    q0 = np.zeros(6)
+    assert np.abs(kernels.forward(q0, *arrays) - rk.robot("ur10e").forward(torch.zeros(6)).numpy()
+                  ).max() > 1e-12
+
+
+def test_kernel_ur_ik_matches_the_torch_closed_form():
+    pytest.importorskip("numba")
+    from robkinet.kinematics import kernels
+    from robkinet.kinematics.ur_ik import ur_ik_clamped
+
+    arm = rk.robot("ur10e")
+    g = torch.Generator().manual_seed(1)
+    lo, hi = arm.joint_limits
+    T = arm.forward(lo + (hi - lo) * torch.rand(100, 6, generator=g, dtype=torch.float64))
+    T[50:, :3, 3] *= 1.4  # half of them out of reach: clamped branches
+    Q_ref, _ = ur_ik_clamped(arm, T)
+    dh = np.stack([arm.a.numpy(), arm.d.numpy(), torch.cos(arm.alpha).numpy(),
+                   torch.sin(arm.alpha).numpy()])
+    Q = np.stack([kernels.ur_ik_clamped(t, dh) for t in T.numpy()])
+    assert np.abs(Q - Q_ref.numpy()).max() <= 1e-10
+
+
+# -- when the fast path applies ----------------------------------------------------------------------
+def test_specs_come_from_the_classes_and_collisions_or_overrides_opt_out():
+    for name in ("planar2", "ammr-dc", "ammr-wbc"):
+        spec = rk.scenario(name).kernel_spec()
+        assert isinstance(spec, ScenarioKernelSpec) and spec.chain.kind == "product"
+    assert rk.scenario("ammr-dc").kernel_spec().kind == "base-ur"
+
+    class Shifted(Planar2):
+        def features_unchecked(self, targets):
+            return super().features_unchecked(targets) + 1
+
+    assert Shifted().kernel_spec() is None
+    scn = rk.scenario("planar2")
+    scn.collision = object()  # a collision model: the exact check runs in torch
+    assert scn.kernel_spec() is None
+    with pytest.raises(ValueError, match="writable|read-only"):
+        rk.robot("planar2").kernel_spec().pre[0, 0, 0] = 2.0
+
+
+def test_a_changed_network_is_seen_and_an_unsupported_one_falls_back():
+    pytest.importorskip("numba")
+    s = rk.pretrained("planar2")
+    t = s.scenario.sample_targets(1, seed=5)
+
+    def agree():
+        (q, ok), taken = _fast(s, t, False)
+        with lean.disabled():
+            q_ref, ok_ref = s.sample(t)
+        assert torch.equal(ok, ok_ref) and float((q - q_ref).abs().max()) <= 1e-5
+        return q, taken
+
+    q0, taken = agree()
+    assert taken == 1
+    with torch.no_grad():  # in place: the plan's weights are views of the parameters
+        s.net.body[-1].bias.add_(0.3)
+    q1, taken = agree()
+    assert taken == 1 and float((q1 - q0).abs().max()) > 1e-3
+    state = s.state_dict()
+    state["net"] = {k: v + 0.01 for k, v in state["net"].items()}
+    s.load_state_dict(state)  # new values: the plan is dropped
+    assert s._lean_plan is None
+    q2, taken = agree()
+    assert taken == 1 and float((q2 - q1).abs().max()) > 0
+    s.net.double()  # float64 parameters: no fast path, the ordinary one still answers
+    q3, taken = agree()
+    assert taken == 0 and s._lean_plan is False
+
+
+# -- import and switches -------------------------------------------------------------------------------
+def _python(code, **env):
+    env = {**os.environ, "PYTHONPATH": SRC, **env}
+    run = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True,
+                         text=True, env=env, timeout=120)
+    assert run.returncode == 0, run.stderr[-2000:]
+    return run.stdout
+
+
+def test_import_robkinet_does_not_import_numba_and_without_numba_sampling_works():
+    out = _python("""
+        import sys
+        import robkinet as rk
+        assert "numba" not in sys.modules, "import robkinet imported numba"
+        sys.modules["numba"] = None  # as if it were not installed
+        from robkinet.methods import lean
+        s = rk.pretrained("planar2")
+        T = s.scenario.sample_targets(1, seed=2)
+        q, ok = s.sample(T, refine=True)
+        assert bool(ok) and q.shape == (1, 2) and not lean.available()
+        assert lean.calls == {"lean": 0, "handed_over": 0}, lean.calls
+        print("ok")
+    """)
+    assert out.strip() == "ok"
+
+
+def test_the_environment_switch_turns_the_fast_path_off():
+    out = _python("""
+        from robkinet.methods import lean
+        print(lean.enabled())
+    """, ROBKINET_LEAN="0")
+    assert out.strip() == "False"
+
+
+def test_kernels_cache_in_a_temporary_folder_where_no_other_place_is_writable():
+    pytest.importorskip("numba")
+    out = _python("""
+        import numba.core.caching as caching
+        if not hasattr(caching.CacheImpl, "_locator_classes"):
+            print("skip")
+            raise SystemExit
+        class Nowhere:  # neither next to the source nor in the user's cache directory
+            @classmethod
+            def from_function(cls, py_func, py_file):
+                return None
+        caching.CacheImpl._locator_classes = [caching.UserProvidedCacheLocator, Nowhere]
+        import numba
+        from robkinet.kinematics import kernels
+        print(type(kernels.lm._cache).__name__, numba.config.CACHE_DIR)
+    """, NUMBA_CACHE_DIR="")
+    if out.strip() == "skip":
+        pytest.skip("numba's cache locators have moved")
+    kind, folder = out.split()
+    assert kind == "FunctionCache" and "robkinet-numba" in folder
