@@ -374,3 +374,20 @@ def test_kernels_cache_in_a_temporary_folder_where_no_other_place_is_writable():
         pytest.skip("numba's cache locators have moved")
     kind, folder = out.split()
     assert kind == "FunctionCache" and "robkinet-numba" in folder
+
+
+def test_a_small_batch_goes_target_by_target_through_the_fast_route_with_the_same_answers():
+    from robkinet.methods.base import FAST_ROUTE_MAX
+
+    s = rk.pretrained("ammr-wbc")
+    T = s.scenario.sample_targets(FAST_ROUTE_MAX[True], seed=12, dtype=torch.float64)
+    before = lean.calls["lean"]
+    q, ok = s.sample(T, refine=True)
+    assert lean.calls["lean"] - before == len(T)
+    with lean.disabled():
+        q_ref, ok_ref = s.sample(T, refine=True)
+    assert torch.equal(ok, ok_ref) and q.dtype == q_ref.dtype and q.shape == q_ref.shape
+    assert float((q - q_ref).abs().max()) < 1e-5
+    before = lean.calls["lean"]
+    s.sample(s.scenario.sample_targets(FAST_ROUTE_MAX[False] + 1, seed=13))  # too many: torch
+    assert lean.calls["lean"] == before
