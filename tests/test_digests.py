@@ -21,6 +21,7 @@ import pytest
 import torch
 
 import robkinet as rk
+from robkinet.methods import lean
 from robkinet.pretrained import PRETRAINED_NAMES
 
 DIGESTS = Path(__file__).parent / "data" / "answer_digests.json"
@@ -39,13 +40,15 @@ def _digest(configs: torch.Tensor, ok: torch.Tensor) -> dict[str, str]:
 
 
 def answers(name: str) -> dict[str, dict[str, str]]:
-    """Digests of the shipped sampler ``name``'s answers (float32 targets, 1 thread)."""
+    """Digests of the shipped sampler ``name``'s answers (float32 targets, 1 thread) by the
+    reference (torch) path; the fast route is pinned to it by tests/test_lean.py."""
     torch.set_num_threads(1)
     s = rk.pretrained(name)
     T = s.scenario.sample_targets(N_TARGETS, seed=TARGET_SEED, dtype=torch.float32)
-    out = {"sample": _digest(*s.sample(T)), "refine": _digest(*s.sample(T, refine=True))}
-    if s.heads > 1:
-        out["alternatives"] = _digest(*s.sample_many(T, s.heads))
+    with lean.disabled():
+        out = {"sample": _digest(*s.sample(T)), "refine": _digest(*s.sample(T, refine=True))}
+        if s.heads > 1:
+            out["alternatives"] = _digest(*s.sample_many(T, s.heads))
     return out
 
 
