@@ -92,10 +92,12 @@ def test_the_fast_path_answers_what_the_torch_path_answers(name, samplers):
     print(f"{name}: " + "; ".join(report))
 
 
-def test_the_fast_path_is_taken_only_for_one_cpu_target_and_one_attempt(samplers):
+def test_the_fast_path_is_taken_only_for_few_cpu_targets_and_one_attempt(samplers):
+    from robkinet.methods.base import FAST_ROUTE_MAX
+
     pytest.importorskip("numba")
     s = samplers("planar2")
-    T = s.scenario.sample_targets(3, seed=1)
+    T = s.scenario.sample_targets(FAST_ROUTE_MAX[False] + 1, seed=1)
     for call in (lambda: s.sample(T), lambda: s.sample(T[:1], attempts=2),
                  lambda: s.sample_many(T[:1], 1), lambda: s.sample(T[:1].tolist())):
         before = dict(lean.calls)
