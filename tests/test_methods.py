@@ -4,6 +4,7 @@ import pytest
 import torch
 
 import robkinet as rk
+from robkinet.methods import lean
 from robkinet.scenarios import Planar2
 
 TINY = rk.TrainConfig(epochs=3, n_train=2048, n_eval=256, batch_size=128, hidden=(32, 32))
@@ -51,8 +52,9 @@ def test_robkinet_deterministic_sampler_does_not_retry():
     scn = rk.scenario("planar2")
     s = rk.make_sampler("robkinet").setup(scn, TINY)
     T = scn.sample_targets(16, seed=2)
-    a, _ = s.sample(T, attempts=1)
-    b, _ = s.sample(T, attempts=300)
+    with lean.disabled():  # the same (torch) route for both: 16 targets fit the fast one
+        a, _ = s.sample(T, attempts=1)
+        b, _ = s.sample(T, attempts=300)
     assert torch.equal(a, b)
 
 
