@@ -71,3 +71,22 @@ def test_a_run_rebuilds_its_scene_from_the_run_directory(tmp_path, scene_at_the_
     loaded = rk.load_run(run)
     assert loaded.scenario.collision is not None
     assert json.loads((run / "scene.json").read_text()) == scene_at_the_hand.to_dict()
+
+
+def test_cli_train_with_a_scene_copies_it_into_the_run_and_evaluate_rebuilds_it(tmp_path,
+                                                                                  scene_at_the_hand):
+    from robkinet.cli import main
+
+    scene_at_the_hand.to_json(tmp_path / "mine.json")
+    run = tmp_path / "run"
+    code = main(["train", "--urdf", PANDA_URDF[0], "--end-link",
+                 PANDA_URDF[1], "--scene", str(tmp_path / "mine.json"), "--method", "rs",
+                 "--epochs", "1", "--n-train", "32", "--n-eval", "8", "--no-progress",
+                 "--out", str(run)])
+    assert code == 0
+    assert json.loads((run / "scene.json").read_text()) == scene_at_the_hand.to_dict()
+    moved = tmp_path / "moved"
+    run.rename(moved)  # the run finds its scene wherever it is
+    assert rk.load_run(moved).scenario.collision is not None
+    assert main(["train", "--scenario", "planar2", "--scene", str(tmp_path / "mine.json"),
+                 "--out", str(tmp_path / "x")]) == 2

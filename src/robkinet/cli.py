@@ -55,16 +55,18 @@ def cmd_train(args) -> int:
     from .training import fit, summarize
 
     config = _config_from_args(args)
-    if args.urdf or args.end_link:
+    if args.urdf or args.end_link or args.scene or args.collide:
         from .errors import InvalidInputError
         from .scenarios import urdf_spec
 
         if not (args.urdf and args.end_link):
-            raise InvalidInputError("--urdf and --end-link go together")
+            raise InvalidInputError("--urdf and --end-link go together (and --scene, --collide "
+                                    "with them)")
+        scene = _scene_into_run(args) if args.scene else None
         config = config.replace(scenario=urdf_spec(args.urdf, args.end_link, args.base_link,
-                                                   args.mobile))
+                                                   args.mobile, collide=args.collide, scene=scene))
     sampler = make_sampler(config.method)
-    history = fit(sampler, scenario(config.scenario), config, out_dir=args.out,
+    history = fit(sampler, scenario(config.scenario, base_dir=args.out), config, out_dir=args.out,
                   resume=args.resume, overwrite=args.overwrite, progress=not args.no_progress)
     s = summarize(history)
     print(f"trained {config.method} on {config.scenario} for {s['final_epoch']} epochs "
@@ -72,6 +74,21 @@ def cmd_train(args) -> int:
           f"accuracy {100 * s['final_accuracy']:.2f} % on {config.n_eval} eval targets, "
           f"98 % DRP at epoch {s['epochs_to_98_drp']}; run in {args.out}")
     return 0
+
+
+def _scene_into_run(args) -> str:
+    """Validate ``--scene`` and copy it into the run directory as ``scene.json`` (the run's
+    scenario names it relative to the run, so the run rebuilds it wherever it is moved); a
+    directory that already holds a run keeps its files unless ``--overwrite``."""
+    from .collision import Scene
+    from .training import CHECKPOINT, MODEL
+
+    scene = Scene.from_json(args.scene)
+    out = Path(args.out)
+    if args.overwrite or not ((out / CHECKPOINT).exists() or (out / MODEL).exists()):
+        out.mkdir(parents=True, exist_ok=True)
+        scene.to_json(out / "scene.json")
+    return "scene.json"
 
 
 def _load(args):
@@ -243,6 +260,10 @@ def _add_train(sub) -> None:
     g.add_argument("--end-link", metavar="NAME", help="end-effector link of the chain")
     g.add_argument("--base-link", metavar="NAME", help="base link of the chain [the URDF's root]")
     g.add_argument("--mobile", action="store_true", help="mount the arm on the planar base (psi, x, y)")
+    g.add_argument("--collide", action="store_true", help="exact self-collision check in ok, "
+                   "collision-free targets, the sphere model's cost in the loss (needs pin)")
+    g.add_argument("--scene", metavar="FILE", help="obstacles (robkinet.Scene JSON), copied into "
+                   "the run; implies --collide")
     _add_config_flags(t)
     t.set_defaults(fn=cmd_train)
 
