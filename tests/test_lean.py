@@ -21,6 +21,8 @@ from robkinet.scenarios import HELD_OUT_SEED, Planar2
 from robkinet.scenarios.base import ScenarioKernelSpec
 
 N_TARGETS = 100
+#: shipped samplers with a kernel form (a scenario with a collision model, panda-shelf, has none)
+FAST = [n for n in PRETRAINED_NAMES if n != "panda-shelf"]
 SRC = str(Path(__file__).resolve().parents[1] / "src")
 
 
@@ -44,7 +46,7 @@ def _fast(sampler, t, refine):
 
 
 # -- parity with the ordinary path -------------------------------------------------------------
-@pytest.mark.parametrize("name", PRETRAINED_NAMES)
+@pytest.mark.parametrize("name", FAST)
 def test_the_fast_path_answers_what_the_torch_path_answers(name, samplers):
     pytest.importorskip("numba")
     torch.set_num_threads(1)
@@ -53,7 +55,7 @@ def test_the_fast_path_answers_what_the_torch_path_answers(name, samplers):
     report = []
     for dtype in (torch.float32, torch.float64):
         T = T64.to(dtype)
-        same_head, taken, handed_over = 0, {False: 0, True: 0}, 0
+        same_head, taken, restarts = 0, {False: 0, True: 0}, 0
         worst = {False: 0.0, True: 0.0}
         for i in range(N_TARGETS):
             t = T[i : i + 1]
@@ -67,7 +69,7 @@ def test_the_fast_path_answers_what_the_torch_path_answers(name, samplers):
                 before = dict(lean.calls)
                 got[r] = s.sample(t, refine=r)
                 taken[r] += lean.calls["lean"] - before["lean"]
-                handed_over += lean.calls["handed_over"] - before["handed_over"]
+                restarts += lean.calls["restarts"] - before["restarts"]
                 (q, ok), (q_ref, ok_ref) = got[r], ref[r]
                 assert type(q) is torch.Tensor and q.dtype == q_ref.dtype == dtype
                 assert q.shape == q_ref.shape == (1, s.scenario.out_dim) and q.is_contiguous()
@@ -85,11 +87,19 @@ def test_the_fast_path_answers_what_the_torch_path_answers(name, samplers):
                     worst[r] = max(worst[r], d)
                     assert d <= 1e-5, f"{name} {dtype} target {i} refine={r}: |dq| = {d:.2e} rad"
         report.append(f"{dtype}: same head {same_head}/{N_TARGETS}, max |dq| {worst[False]:.1e} "
-                      f"/ refined {worst[True]:.1e}, handed_over {handed_over}")
+                      f"/ refined {worst[True]:.1e}, restarts {restarts}")
         assert same_head >= 0.98 * N_TARGETS, report[-1]
         assert taken[False] == N_TARGETS, f"the fast path answered {taken[False]} of {N_TARGETS}"
-        assert taken[True] + handed_over == N_TARGETS and taken[True] >= 0.95 * N_TARGETS
+        assert taken[True] == N_TARGETS
     print(f"{name}: " + "; ".join(report))
+
+
+def test_a_sampler_with_a_collision_model_takes_the_torch_path(samplers):
+    s = samplers("panda-shelf")
+    assert s.scenario.collision is not None and s.scenario.kernel_spec() is None
+    before = dict(lean.calls)
+    s.sample(s.scenario.sample_targets(1, seed=3, dtype=torch.float64))
+    assert lean.calls == before
 
 
 def test_the_fast_path_is_taken_only_for_few_cpu_targets_and_one_attempt(samplers):
@@ -108,14 +118,15 @@ def test_the_fast_path_is_taken_only_for_few_cpu_targets_and_one_attempt(sampler
     with lean.disabled():
         (_, _), taken = _fast(s, T[:1], False)
     assert taken == 0 and lean.enabled()
-    # out of reach: every refined head misses, the random restarts run in the torch path
+    # out of reach: every refined head misses, the random restarts run (in the kernels) and fail
     far = s.scenario.target_from_values([0.9, 0.1]).float()
     before = dict(lean.calls)
     q, ok = s.sample(far, refine=True)
-    assert lean.calls["lean"] == before["lean"] and lean.calls["handed_over"] == before["handed_over"] + 1
+    assert lean.calls["lean"] == before["lean"] + 1
+    assert lean.calls["restarts"] == before["restarts"] + 1
     with lean.disabled():
         q_ref, ok_ref = s.sample(far, refine=True)
-    assert torch.equal(q, q_ref) and torch.equal(ok, ok_ref) and not bool(ok)
+    assert float((q - q_ref).abs().max()) < 1e-5 and torch.equal(ok, ok_ref) and not bool(ok)
 
 
 @pytest.mark.parametrize("scenario", ["planar2", "ammr-wbc"])
@@ -342,7 +353,7 @@ def test_import_robkinet_does_not_import_numba_and_without_numba_sampling_works(
         T = s.scenario.sample_targets(1, seed=2)
         q, ok = s.sample(T, refine=True)
         assert bool(ok) and q.shape == (1, 2) and not lean.available()
-        assert lean.calls == {"lean": 0, "handed_over": 0}, lean.calls
+        assert lean.calls == {"lean": 0, "restarts": 0}, lean.calls
         print("ok")
     """)
     assert out.strip() == "ok"

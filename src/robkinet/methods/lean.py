@@ -42,15 +42,15 @@ import torch
 
 from .. import refine as refinement
 from ..nn import BoundedHead, ConfigNet
+from .base import RESTART_ITERATIONS, RESTART_SEED, RESTARTS
 
 __all__ = ["ENV", "Plan", "available", "disabled", "enabled", "plan", "calls"]
 
 #: environment variable: ``ROBKINET_LEAN=0`` turns the fast path off (read at import)
 ENV = "ROBKINET_LEAN"
-#: how many ``sample()`` calls the fast path answered (``"lean"``), and how many it handed to
-#: the ordinary path after refining (``"handed_over"``: a target every refined head misses,
-#: for the random restarts)
-calls = {"lean": 0, "handed_over": 0}
+#: how many targets the fast path answered (``"lean"``), and how many of them every refined
+#: head missed, so that the random restarts ran (``"restarts"``, in the kernels too)
+calls = {"lean": 0, "restarts": 0}
 
 _ENV_ON = os.environ.get(ENV, "1").strip() != "0"
 _off = 0  # depth of disabled() contexts, process-wide
@@ -149,7 +149,7 @@ class Plan:
     def __init__(self, net, scenario, spec, kernels):
         if type(net) is not ConfigNet or type(net.head) is not BoundedHead:
             raise _Unsupported  # what it computes is ConfigNet's forward
-        self.net, self.k, self.spec = net, kernels, spec
+        self.net, self.k, self.spec, self.scenario = net, kernels, spec, scenario
         self.heads, head = net.heads, net.head
         self.out_dim = head.out_dim
         if self.out_dim != scenario.out_dim or spec.kind not in ("joints", "base-ur"):
@@ -279,9 +279,11 @@ class Plan:
                 if ref_ok:
                     best, passed = ref, True
                     break
-            if not passed:  # every head missed: the random restarts run in the ordinary path
-                calls["handed_over"] += 1
-                return None
+            if not passed:  # every head missed: the random restarts, as the ordinary path runs them
+                calls["restarts"] += 1
+                restart = self.restarts(T, cand.dtype)
+                if restart is not None:
+                    best, passed = restart, True
         calls["lean"] += 1
         return torch.from_numpy(best.reshape(1, -1).copy()), torch.from_numpy(np.array([passed]))
 
@@ -370,13 +372,30 @@ class Plan:
             score.append(v if passed else v + 1e6)
         return score
 
-    def refined(self, c: np.ndarray, T: np.ndarray, arm, j: int) -> tuple[np.ndarray, bool]:
-        """``refine_answers`` for one answer ``c`` (head ``j``): the refined answer in ``c``'s
-        dtype and whether it passes the check."""
+    def restarts(self, T: np.ndarray, dtype) -> np.ndarray | None:
+        """``Sampler._refine_from_restarts`` for one target: the same :data:`RESTARTS` seeded
+        uniform starts, each refined with :data:`RESTART_ITERATIONS` steps; the first that
+        passes, or ``None``."""
+        like = torch.from_numpy(np.empty((0, self.out_dim), dtype=dtype))
+        g = torch.Generator().manual_seed(RESTART_SEED)
+        starts = self.scenario.sample_configs(RESTARTS, g, like=like).numpy()
+        _, arm = self.check(starts, T)
+        for r in range(RESTARTS):
+            q, ok = self.refined(starts[r], T, arm, r, RESTART_ITERATIONS)
+            if ok:
+                return q
+        return None
+
+    def refined(self, c: np.ndarray, T: np.ndarray, arm, j: int,
+                iterations: int | None = None) -> tuple[np.ndarray, bool]:
+        """``refine_answers`` for one answer ``c`` (head ``j``; ``iterations`` LM steps, default
+        :func:`~robkinet.refine.refine`'s): the refined answer in ``c``'s dtype and whether it
+        passes the check."""
         q = c.astype(np.float64)
         if arm is not None:  # the whole body: the base with its best closed-form branch
             q = np.concatenate([q, arm[j]])
-        iterations, damping, ptol, rtol = self.lm_options
+        default, damping, ptol, rtol = self.lm_options
+        iterations = default if iterations is None else iterations
         q = self.k.lm(q, T, *self.chain, self.c_lo, self.c_hi, self.turn, self.region, self.rot,
                       iterations, damping, ptol, rtol)
         lo, hi = self.inward[c.dtype.type]
