@@ -165,3 +165,21 @@ def test_the_cli_serves_and_stops_cleanly_on_sigint():
             proc.communicate()
     assert proc.returncode in (0, 130), err
     assert err.strip().splitlines() == ["robkinet view: stopped"], err
+
+
+def test_a_collision_aware_sampler_shows_its_obstacles():
+    pytest.importorskip("pinocchio")
+    sampler = rk.pretrained("panda-shelf")
+    view = SamplerView(sampler, port=0, seed=2)
+    try:
+        scene = sampler.scenario.collision.scene
+        assert len(view.obstacles) == len(scene)  # boxes only: one handle each
+        for handle, o in zip(view.obstacles, scene, strict=True):
+            assert np.allclose(handle.position, o.matrix().numpy()[:3, 3])
+            assert np.allclose(handle.dimensions, o.size)
+        T = sampler.scenario.sample_targets(1, seed=4, dtype=torch.float64)
+        answer = view.update(T)
+        q, ok = sampler.sample(T, refine=True)
+        assert np.array_equal(view.robot.joint_state, q[0].numpy()) and answer is not None
+    finally:
+        view.stop()

@@ -32,6 +32,7 @@ from .drawing import (
     PlanarDrawing,
     RobotDrawing,
     UrdfDrawing,
+    draw_scene,
     draw_workstation,
     load_urdf_model,
     wxyz_of,
@@ -190,6 +191,8 @@ class SamplerView:
         if isinstance(scn, AmmrScenario):
             g = torch.Generator().manual_seed(0)
             draw_workstation(s, scn.ws, scn.ws.sample_bolts(N_BOLT_MARKERS, g).numpy())
+        #: the obstacles drawn (a scenario with a collision model's scene)
+        self.obstacles = draw_scene(s, scn.collision.scene) if scn.collision is not None else []
         self.robot = self._drawing("/robot", None)
         self.ghosts: list[RobotDrawing] = [self._drawing(f"/ghosts/{i}", i)
                                            for i in range(self.max_alternatives)]

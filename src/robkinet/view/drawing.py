@@ -347,6 +347,36 @@ class UrdfDrawing(RobotDrawing):
 
 
 # -- the battery workstation -----------------------------------------------------------------
+#: colour and opacity of a scene's obstacles
+OBSTACLE_RGB, OBSTACLE_OPACITY = (150, 120, 90), 0.6
+
+
+def draw_scene(server: viser.ViserServer, scene) -> list:
+    """A :class:`~robkinet.collision.Scene`'s obstacles under ``/scene`` (boxes, spheres,
+    cylinders, and capsules as a cylinder with two end spheres, along their local z); returns
+    the handles."""
+    handles = []
+    for i, o in enumerate(scene):
+        T = o.matrix().numpy()
+        p, wxyz = T[:3, 3], wxyz_of(T[:3, :3])
+        style = {"color": OBSTACLE_RGB, "opacity": OBSTACLE_OPACITY}
+        name = f"/scene/obstacle{i}"
+        if o.type == "box":
+            handles.append(server.scene.add_box(name, dimensions=tuple(o.size), position=p, wxyz=wxyz,
+                                                **style))
+        elif o.type == "sphere":
+            handles.append(server.scene.add_icosphere(name, radius=o.radius, position=p, **style))
+        else:  # cylinder or capsule: along the local z axis
+            handles.append(server.scene.add_cylinder(name, radius=o.radius, height=o.length,
+                                                     position=p, wxyz=wxyz, **style))
+            if o.type == "capsule":
+                for end, sign in (("top", 1.0), ("bottom", -1.0)):
+                    c = p + sign * o.length / 2 * T[:3, 2]
+                    handles.append(server.scene.add_icosphere(f"{name}/{end}", radius=o.radius,
+                                                              position=c, **style))
+    return handles
+
+
 def draw_workstation(server: viser.ViserServer, ws, bolts: np.ndarray) -> None:
     """The battery pack (a box up to the lowest bolt height), bolt markers at ``bolts``
     (``(n, 4, 4)`` poses), the keep-out outline and the workcell's edge, under ``/workstation``."""
