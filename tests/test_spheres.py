@@ -137,7 +137,9 @@ def _on_primitive(kind, g, n, rng):
 def test_fit_contains_each_primitive(kind, fields):
     g = _primitive(kind, **fields)
     s = fit_spheres([g], count=4)
-    assert 1 <= s.count <= 4 and s.excess > 0
+    assert s.count == 4 and 0 < s.excess < 2  # containing, and not a loose wrap
+    if kind != "sphere":  # an elongated solid: four spheres hug it tighter than one can
+        assert s.excess < fit_spheres([g], count=1).excess / 3
     points = _on_primitive(kind, g, 3000, np.random.default_rng(0))
     assert bool(s.contains(torch.from_numpy(points)).all())
     with pytest.raises(InvalidInputError, match="count"):

@@ -95,9 +95,19 @@ def _load(args):
     from .pretrained import pretrained
     from .training import load_run
 
-    if getattr(args, "pretrained", None):
+    if args.pretrained:
         return pretrained(args.pretrained, device=args.device)
     return load_run(args.run, device=args.device)
+
+
+def _add_sampler_source(p):
+    """``--pretrained NAME | --run DIR`` (one required) on ``p``, as :func:`_load` reads them;
+    returns the group, for a verb that offers one more source."""
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--pretrained", metavar="NAME", help="a shipped sampler: "
+                     f"{', '.join(PRETRAINED_NAMES)} (a URDF robot's needs the urdf extra)")
+    src.add_argument("--run", metavar="DIR", help="a run directory")
+    return src
 
 
 def _format_eval(ev: dict, with_rotation: bool) -> str:
@@ -110,10 +120,9 @@ def _format_eval(ev: dict, with_rotation: bool) -> str:
 
 def cmd_evaluate(args) -> int:
     from .checkpoint import atomic_write_json
-    from .training import evaluate
+    from .training import evaluate, load_run
 
-    args.run = args.run_dir
-    sampler = _load(args)
+    sampler = load_run(args.run_dir, device=args.device)
     targets = sampler.scenario.sample_targets(args.n, seed=args.seed)
     ev = evaluate(sampler, targets, attempts=args.attempts)
     print(_format_eval(ev, sampler.scenario.rotation_tolerance is not None))
@@ -217,9 +226,14 @@ def cmd_export(args) -> int:
 
 def cmd_view(args) -> int:
     try:
-        from .view import load_sampler, serve
+        from .view import serve, urdf_sampler
 
-        sampler = load_sampler(args.pretrained, args.run, args.urdf, args.end_link, args.device)
+        if (args.urdf is None) != (args.end_link is None):
+            from .errors import InvalidInputError
+
+            raise InvalidInputError("--urdf and --end-link go together")
+        sampler = (urdf_sampler(args.urdf, args.end_link, args.device) if args.urdf
+                   else _load(args))
         return serve(sampler, args.host, args.port)
     except KeyboardInterrupt:
         print("robkinet view: interrupted", file=sys.stderr)
@@ -285,10 +299,7 @@ def _add_sample(sub) -> None:
     s = sub.add_parser("sample", help="one configuration for one target, with its check",
                        description="Answer one target and print the exact check. Exit 1 when "
                        "the answer fails the check (e.g. an unreachable target).")
-    src = s.add_mutually_exclusive_group(required=True)
-    src.add_argument("--pretrained", metavar="NAME", help="a shipped sampler: "
-                     f"{', '.join(PRETRAINED_NAMES)} (a URDF robot's needs the urdf extra)")
-    src.add_argument("--run", metavar="DIR", help="a run directory")
+    _add_sampler_source(s)
     s.add_argument("--target", type=float, nargs="+", required=True, metavar="V",
                    help="target values, metres/radians; planar2: X Y [YAW]; ammr-dc, ammr-wbc: "
                    "X Y Z [YAW] of a bolt in the world frame (tool pointing down); a URDF robot "
@@ -393,10 +404,7 @@ def _add_view(sub) -> None:
                        "are translucent ghosts labelled ok/failed with their errors. Controls: "
                        "refinement on/off, number of alternatives, a random reachable target. "
                        "Ctrl-C stops it.")
-    src = v.add_mutually_exclusive_group(required=True)
-    src.add_argument("--pretrained", metavar="NAME", help="a shipped sampler: "
-                     f"{', '.join(PRETRAINED_NAMES)} (a URDF robot's needs the urdf extra)")
-    src.add_argument("--run", metavar="DIR", help="a run directory")
+    src = _add_sampler_source(v)
     src.add_argument("--urdf", metavar="FILE", help="a URDF robot without a trained sampler: "
                      "random sampling plus refinement (with --end-link; FILE may be "
                      "example-robot-data:RELATIVE/PATH)")

@@ -506,7 +506,15 @@ def fit_robot_spheres(checker: CollisionChecker, count: int | Mapping[str, int] 
         counts = {link: count.get(link, DEFAULT_COUNT) for link in geoms}
     else:
         counts = dict.fromkeys(geoms, count)
-    return {link: fit_spheres(gs, counts[link], link=link, **kwargs) for link, gs in geoms.items()}
+    key = (str(checker.urdf), checker.convex, tuple(counts.items()), tuple(sorted(kwargs.items())))
+    if key not in _FITTED:  # deterministic (seeded) and ~1 s for the Panda: fitted once a process
+        _FITTED[key] = {link: fit_spheres(gs, counts[link], link=link, **kwargs)
+                        for link, gs in geoms.items()}
+    return dict(_FITTED[key])
+
+
+#: fits already made in this process, by (URDF, hulls, counts, options)
+_FITTED: dict[tuple, dict[str, LinkSpheres]] = {}
 
 
 # -- the torch model --------------------------------------------------------------------------

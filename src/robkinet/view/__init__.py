@@ -15,6 +15,6 @@ try:
 except ImportError:
     raise RobkinetError("robkinet view needs the view extra: pip install 'robkinet[view]'") from None
 
-from .app import Answer, SamplerView, load_sampler, serve
+from .app import Answer, SamplerView, serve, urdf_sampler
 
-__all__ = ["Answer", "SamplerView", "load_sampler", "serve"]
+__all__ = ["Answer", "SamplerView", "serve", "urdf_sampler"]

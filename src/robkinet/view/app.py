@@ -38,7 +38,7 @@ from .drawing import (
     wxyz_of,
 )
 
-__all__ = ["Answer", "Alternative", "SamplerView", "serve", "load_sampler", "MAX_STOCHASTIC"]
+__all__ = ["Answer", "Alternative", "SamplerView", "serve", "urdf_sampler", "MAX_STOCHASTIC"]
 
 #: alternatives offered for a stochastic sampler (RS: independent draws)
 MAX_STOCHASTIC = 8
@@ -74,23 +74,10 @@ class Answer(Alternative):
     refine: bool = False
 
 
-def load_sampler(pretrained: str | None = None, run: str | None = None, urdf: str | None = None,
-                 end_link: str | None = None, device: str = "cpu"):
-    """The sampler ``robkinet view`` shows: a shipped one, a run directory's, or for a bare URDF
-    robot (``urdf`` + ``end_link``) random sampling (RS) on its reaching scenario (with
-    refinement, its answers are Levenberg–Marquardt solutions from random starts)."""
-    if sum(x is not None for x in (pretrained, run, urdf)) != 1:
-        raise InvalidInputError("give one of --pretrained NAME, --run DIR or --urdf FILE --end-link L")
-    if (urdf is None) != (end_link is None):
-        raise InvalidInputError("--urdf and --end-link go together")
-    if pretrained is not None:
-        from ..pretrained import pretrained as shipped
-
-        return shipped(pretrained, device=device)
-    if run is not None:
-        from ..training import load_run
-
-        return load_run(run, device=device)
+def urdf_sampler(urdf: str, end_link: str, device: str = "cpu"):
+    """What ``robkinet view --urdf FILE --end-link L`` shows for a robot without a trained
+    sampler: random sampling (RS) on its reaching scenario (with refinement, its answers are
+    Levenberg–Marquardt solutions from random starts)."""
     from ..config import TrainConfig
     from ..methods import make_sampler
     from ..scenarios import scenario, urdf_spec
