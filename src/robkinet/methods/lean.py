@@ -122,7 +122,7 @@ def plan(sampler) -> Plan | None:
     if k is None:
         return None
     spec = sampler.scenario.kernel_spec()
-    if spec is None or sampler.scenario.collision is not None:
+    if spec is None:  # no kernel form (e.g. a scenario with a collision model)
         return None
     device = sampler.device
     if device is not None and torch.device(device).type != "cpu":
