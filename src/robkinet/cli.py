@@ -12,12 +12,12 @@ import math
 import sys
 from pathlib import Path
 
-from .config import TrainConfig, load_config
+from .config import TrainConfig, load_config_fields
 from .errors import RobkinetError
 from .experiments.budgets import BUDGETS
 from .methods import TRAINABLE
 from .pretrained import PRETRAINED_NAMES
-from .scenarios import HELD_OUT_SEED
+from .scenarios import HELD_OUT_SEED, URDF_TRAIN_DEFAULTS
 
 __all__ = ["main", "build_parser"]
 
@@ -28,8 +28,10 @@ def _add_config_flags(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("training config (defaults in brackets)")
     for f in dataclasses.fields(TrainConfig):
         flag = "--" + f.name.replace("_", "-")
+        urdf = (f"; URDF robots: {URDF_TRAIN_DEFAULTS[f.name]}" if f.name in URDF_TRAIN_DEFAULTS
+                else "")
         kw = {"default": argparse.SUPPRESS, "dest": f.name,
-              "help": f"{f.metadata['help']} [{f.default}]"}
+              "help": f"{f.metadata['help']} [{f.default}{urdf}]"}
         t = str(f.type)
         if t == "bool":
             g.add_argument(flag, action=argparse.BooleanOptionalAction, **kw)
@@ -39,13 +41,16 @@ def _add_config_flags(p: argparse.ArgumentParser) -> None:
             g.add_argument(flag, type={"int": int, "float": float}.get(t, str), **kw)
 
 
-def _config_from_args(args) -> TrainConfig:
-    base = load_config(args.config) if args.config else TrainConfig()
-    if args.resume and not args.config:
-        base = load_config(Path(args.out) / "config.json")
+def _config_from_args(args) -> tuple[TrainConfig, frozenset[str]]:
+    """The config of ``--config`` (or, resuming, the run's) with the flags applied, and the
+    fields the user set (by a flag or in the file): the others may take the scenario's
+    ``train_defaults``."""
+    base, given = TrainConfig(), frozenset()
+    if args.config or args.resume:
+        base, given = load_config_fields(args.config or Path(args.out) / "config.json")
     changes = {f.name: getattr(args, f.name) for f in dataclasses.fields(TrainConfig)
                if hasattr(args, f.name)}
-    return base.replace(**changes)
+    return base.replace(**changes), given | set(changes)
 
 
 # -- verbs -----------------------------------------------------------------------------
@@ -54,7 +59,7 @@ def cmd_train(args) -> int:
     from .scenarios import scenario
     from .training import fit, summarize
 
-    config = _config_from_args(args)
+    config, given = _config_from_args(args)
     if args.urdf or args.end_link or args.scene or args.collide:
         from .errors import InvalidInputError
         from .scenarios import urdf_spec
@@ -65,8 +70,10 @@ def cmd_train(args) -> int:
         scene = _scene_into_run(args) if args.scene else None
         config = config.replace(scenario=urdf_spec(args.urdf, args.end_link, args.base_link,
                                                    args.mobile, collide=args.collide, scene=scene))
+    scn = scenario(config.scenario, base_dir=args.out)
+    config = config.with_defaults(scn.train_defaults, given)
     sampler = make_sampler(config.method)
-    history = fit(sampler, scenario(config.scenario, base_dir=args.out), config, out_dir=args.out,
+    history = fit(sampler, scn, config, out_dir=args.out,
                   resume=args.resume, overwrite=args.overwrite, progress=not args.no_progress)
     s = summarize(history)
     print(f"trained {config.method} on {config.scenario} for {s['final_epoch']} epochs "
@@ -267,7 +274,9 @@ def _add_train(sub) -> None:
     t.add_argument("--overwrite", action="store_true", help="replace a run already in --out")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     g = t.add_argument_group("a URDF robot instead of a named scenario (needs robkinet[urdf]): "
-                             "reach 6-D poses, targets from FK of random configurations")
+                             "reach 6-D poses, targets from FK of random configurations; trained "
+                             "with the URDF recipe (below: 'URDF robots') for every setting not "
+                             "given by a flag or --config")
     g.add_argument("--urdf", metavar="FILE", help="URDF file, or example-robot-data:RELATIVE/PATH "
                    "for one shipped by that package (e.g. example-robot-data:panda_description/"
                    "urdf/panda.urdf)")

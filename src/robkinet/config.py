@@ -7,12 +7,13 @@ import json
 import math
 import numbers
 import operator
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import InvalidInputError, RunDirectoryError
 
-__all__ = ["TrainConfig", "load_config"]
+__all__ = ["TrainConfig", "load_config", "load_config_fields"]
 
 
 def _f(default, help: str, **kw):
@@ -131,6 +132,12 @@ class TrainConfig:
             raise InvalidInputError(f"unknown config fields: {', '.join(sorted(unknown))}")
         return dataclasses.replace(self, **changes)
 
+    def with_defaults(self, defaults: Mapping[str, object], given: Iterable[str]) -> TrainConfig:
+        """A copy taking ``defaults`` (a scenario's ``train_defaults``, e.g. the URDF recipe)
+        for every field that is not in ``given`` (the fields the user set)."""
+        given = set(given)
+        return self.replace(**{k: v for k, v in defaults.items() if k not in given})
+
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
@@ -156,6 +163,12 @@ def load_config(path: str | Path) -> TrainConfig:
     """Read a ``config.json``: a run's (its ``"config"`` entry, read with
     :meth:`TrainConfig.from_saved`), or any JSON object of config fields (missing ones take
     their defaults)."""
+    return load_config_fields(path)[0]
+
+
+def load_config_fields(path: str | Path) -> tuple[TrainConfig, frozenset[str]]:
+    """:func:`load_config`, plus the fields the file sets: all of them for a run's config, the
+    object's keys for a partial one (the others may take a scenario's ``train_defaults``)."""
     path = Path(path)
     try:
         data = json.loads(path.read_text())
@@ -164,7 +177,8 @@ def load_config(path: str | Path) -> TrainConfig:
     except (OSError, json.JSONDecodeError) as exc:
         raise RunDirectoryError(f"config file {path} is not readable JSON ({exc})") from None
     if isinstance(data, dict) and "config" in data and isinstance(data["config"], dict):
-        return TrainConfig.from_saved(data["config"])
+        every = frozenset(f.name for f in dataclasses.fields(TrainConfig))
+        return TrainConfig.from_saved(data["config"]), every
     if not isinstance(data, dict):
         raise InvalidInputError(f"config file {path}: expected a JSON object")
-    return TrainConfig.from_dict(data)
+    return TrainConfig.from_dict(data), frozenset(data)

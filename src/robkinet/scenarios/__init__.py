@@ -6,13 +6,13 @@ from ..errors import lookup
 from .ammr import AmmrDC, AmmrWBC
 from .base import HELD_OUT_SEED, ROT_WEIGHT, CheckResult, Scenario
 from .planar2 import Planar2
-from .reach import URDF_PREFIX, ReachScenario, urdf_scenario, urdf_spec
+from .reach import URDF_PREFIX, URDF_TRAIN_DEFAULTS, ReachScenario, urdf_scenario, urdf_spec
 from .shelf import PandaShelf
 from .workstation import Workstation
 
 __all__ = ["CheckResult", "Scenario", "Planar2", "AmmrDC", "AmmrWBC", "Workstation", "scenario",
            "SCENARIOS", "SCENARIO_NAMES", "ReachScenario", "PandaShelf", "urdf_spec", "HELD_OUT_SEED",
-           "ROT_WEIGHT"]
+           "ROT_WEIGHT", "URDF_TRAIN_DEFAULTS"]
 
 #: name → class of every named scenario: the single source of scenario names (the CLI, the
 #: tables and the tests' parametrisation read it). A new scenario is its own file plus one line

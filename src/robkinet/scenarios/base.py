@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
+from types import MappingProxyType
 from typing import final
 
 import torch
@@ -170,6 +172,10 @@ class Scenario(ABC):
     #: the exact collision check of the robot's whole configuration (``check(q) ->``
     #: :class:`~robkinet.collision.CollisionResult`), or ``None``: no collision model
     collision = None
+    #: training settings (``TrainConfig`` field -> value) this scenario trains well with, used
+    #: by ``robkinet train`` for the fields the user did not set (``TrainConfig.with_defaults``);
+    #: empty: the ``TrainConfig`` defaults
+    train_defaults: Mapping[str, object] = MappingProxyType({})
 
     def __init__(self, robot: Chain, output_names: tuple[str, ...], lower: torch.Tensor,
                  upper: torch.Tensor, periodic: tuple[bool, ...], home=None,

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from types import MappingProxyType
 
 import torch
 
@@ -25,7 +26,7 @@ from ..errors import InvalidInputError
 from ..kinematics import Chain, exp_so3, make_transform
 from .base import ROT_WEIGHT, Scenario, ScenarioKernelSpec
 
-__all__ = ["ReachScenario", "urdf_spec", "urdf_scenario", "URDF_PREFIX"]
+__all__ = ["ReachScenario", "urdf_spec", "urdf_scenario", "URDF_PREFIX", "URDF_TRAIN_DEFAULTS"]
 
 URDF_PREFIX = "urdf:"
 #: configurations drawn once (fixed seed) to measure the workspace's size for the features
@@ -38,6 +39,14 @@ ANGULAR_SPAN = 1.5 * math.pi
 COLLISION_MARGIN = 0.01
 #: candidate start configurations the heads' homes are picked from (see ReachScenario.homes)
 _HOME_CANDIDATES = 4096
+#: the training recipe of a URDF robot (``"urdf:..."`` scenarios; ``robkinet train --urdf``
+#: uses it for every field not set by a flag or ``--config``): 8 winner-takes-all heads, new
+#: targets every epoch, small batches at a lower rate. The shipped arm-suite samplers were
+#: trained with it; 200 epochs keep a 6-8-DOF arm within 15 min on one CPU thread (the README's
+#: suite table has the measured times). The ``TrainConfig`` defaults (60 epochs, 1 head) leave
+#: the UR5 and the Panda far from 1 mm.
+URDF_TRAIN_DEFAULTS = MappingProxyType({"epochs": 200, "heads": 8, "batch_size": 128, "lr": 1e-3,
+                                        "redraw_targets": True, "grad_pca": 0})
 
 
 class ReachScenario(Scenario):
@@ -186,5 +195,7 @@ def urdf_scenario(spec: str, base_dir: str | Path | None = None) -> ReachScenari
         else:
             raise InvalidInputError(f"URDF scenario {spec!r}: unknown option {opt!r} "
                                     "(valid: base=LINK, mobile, collide, scene=FILE)")
-    return ReachScenario(robot_from_urdf(parts[0], parts[1], base, mobile=mobile), name=spec,
-                         scene=scene, collide=collide)
+    scn = ReachScenario(robot_from_urdf(parts[0], parts[1], base, mobile=mobile), name=spec,
+                        scene=scene, collide=collide)
+    scn.train_defaults = URDF_TRAIN_DEFAULTS
+    return scn
