@@ -1,6 +1,7 @@
 """Exactness of ``sample(refine=True)``: share of fresh held-out targets (seeds ``HELD_OUT_SEED +
 11, 12, 13`` by default) whose answer passes the scenario's float64 check, per shipped sampler;
-float64 targets in, float64 answers out.
+float64 targets in, float64 answers out. Beside it, the raw network's (``sample(T)``) success
+and the mean position / rotation errors of both answers.
 
     OMP_NUM_THREADS=1 python benchmarks/exactness.py --names panda ur5 --targets 2000
 """
@@ -8,6 +9,7 @@ float64 targets in, float64 answers out.
 from __future__ import annotations
 
 import argparse
+import math
 import time
 
 import torch
@@ -31,12 +33,29 @@ def main() -> None:
         s = rk.pretrained(name)
         for seed in args.seeds:
             T = s.scenario.sample_targets(args.targets, seed=seed, dtype=torch.float64)
-            t0 = time.perf_counter()
-            q, ok = s.sample(T, refine=True)
-            seconds = time.perf_counter() - t0
-            assert q.dtype == torch.float64 and torch.equal(ok, s.scenario.check(q, T).ok)
-            print(f"{name:10s} seed {seed}: {100 * ok.double().mean():.2f} % "
-                  f"({int((~ok).sum())} missed), {seconds / len(T) * 1e6:.0f} us/target", flush=True)
+            raw = _judged(s, T, refine=False)[0]
+            res, seconds = _judged(s, T, refine=True)
+            rot = s.scenario.rotation_tolerance is not None
+            print(f"{name:10s} seed {seed}: {100 * res.ok.double().mean():.2f} % "
+                  f"({int((~res.ok).sum())} missed), {seconds / len(T) * 1e6:.0f} us/target; "
+                  f"mean error {_errors(res, rot)} | raw {100 * raw.ok.double().mean():.2f} %, "
+                  f"mean error {_errors(raw, rot)}", flush=True)
+
+
+def _judged(sampler, T, refine):
+    """The float64 check of ``sampler.sample(T, refine)``'s answers (whose ok must be its
+    verdict) and the seconds the call took."""
+    t0 = time.perf_counter()
+    q, ok = sampler.sample(T, refine=refine)
+    seconds = time.perf_counter() - t0
+    res = sampler.scenario.check(q, T)
+    assert q.dtype == torch.float64 and torch.equal(ok, res.ok)
+    return res, seconds
+
+
+def _errors(res, with_rotation: bool) -> str:
+    rot = f" / {math.degrees(float(res.rotation_error.mean())):.3g} deg" if with_rotation else ""
+    return f"{1e3 * float(res.position_error.mean()):.3g} mm{rot}"
 
 
 if __name__ == "__main__":

@@ -1,3 +1,4 @@
+import json
 import math
 
 import numpy as np
@@ -6,6 +7,8 @@ import torch
 
 import robkinet as rk
 from robkinet.cli import main
+from robkinet.config import load_config
+from robkinet.pretrained import PRETRAINED_NAMES
 from robkinet.refine import refine
 from robkinet.scenarios import ReachScenario, urdf_spec
 
@@ -17,9 +20,27 @@ from .conftest import fd_geometric_jacobian, random_q  # noqa: E402
 
 PANDA = ("panda_description/urdf/panda.urdf", "panda_hand", 7)
 UR5 = ("ur_description/urdf/ur5_robot.urdf", "tool0", 6)
+_UR_JOINTS = ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint",
+              "wrist_2_joint", "wrist_3_joint")
+#: the arm suite (rk.pretrained(NAME)): URDF, end link, the chain's joints from the URDF's root
+SUITE = {
+    "panda": (*PANDA[:2], tuple(f"panda_joint{i}" for i in range(1, 8))),
+    "ur5": (*UR5[:2], _UR_JOINTS),
+    "ur10": ("ur_description/urdf/ur10_robot.urdf", "tool0", _UR_JOINTS),
+    "kinova": ("kinova_description/robots/kinova.urdf", "j2s6s200_end_effector",
+               tuple(f"j2s6s200_joint_{i}" for i in range(1, 7))),
+    "z1": ("z1_description/urdf/z1.urdf", "link06", tuple(f"joint{i}" for i in range(1, 7))),
+    # the lift and the arm; the wheels and the head are off the path from base_footprint
+    "tiago": ("tiago_description/robots/tiago_no_hand.urdf", "arm_tool_link",
+              ("torso_lift_joint", *(f"arm_{i}_joint" for i in range(1, 8)))),
+    "baxter": ("baxter_description/urdf/baxter.urdf", "left_gripper",
+               tuple(f"left_{j}" for j in ("s0", "s1", "e0", "e1", "w0", "w1", "w2"))),
+}
 
 
 def _pin_fk(path, frame, names, q):
+    """Pinocchio's pose of ``frame`` at ``q`` (robkinet's joint order ``names``; a continuous
+    joint is (cos, sin) in Pinocchio)."""
     model = pin.buildModelFromUrdf(str(path))
     data = model.createData()
     fid = model.getFrameId(frame)
@@ -27,23 +48,66 @@ def _pin_fk(path, frame, names, q):
     for row in q:
         qp = pin.neutral(model)
         for name, v in zip(names, row.tolist(), strict=True):
-            qp[model.joints[model.getJointId(name)].idx_q] = v
+            joint = model.joints[model.getJointId(name)]
+            qp[joint.idx_q:joint.idx_q + joint.nq] = [v] if joint.nq == 1 else [math.cos(v), math.sin(v)]
         pin.framesForwardKinematics(model, data, qp)
         out.append(data.oMf[fid].homogeneous.copy())
     return torch.from_numpy(np.stack(out))
 
 
-@pytest.mark.parametrize("rel, end, dof", [PANDA, UR5], ids=["panda", "ur5"])
-def test_fk_matches_pinocchio_in_float64(rel, end, dof):
+def _pin_limits(path, names):
+    """Pinocchio's joint limits of ``names``; a continuous joint (nq = 2): [-pi, pi]."""
+    model = pin.buildModelFromUrdf(str(path))
+    lo, hi = [], []
+    for name in names:
+        joint = model.joints[model.getJointId(name)]
+        a, b = ((-math.pi, math.pi) if joint.nq == 2 else
+                (model.lowerPositionLimit[joint.idx_q], model.upperPositionLimit[joint.idx_q]))
+        lo.append(a)
+        hi.append(b)
+    return torch.tensor(lo, dtype=torch.float64), torch.tensor(hi, dtype=torch.float64)
+
+
+@pytest.mark.parametrize("name", SUITE)
+def test_fk_joints_and_limits_match_pinocchio_in_float64(name):
+    rel, end, joints = SUITE[name]
     path = example_urdf(rel)
     robot = rk.robot_from_urdf(path, end)
-    assert robot.dof == dof and len(robot.joint_names) == dof
+    assert robot.joint_names == joints and robot.dof == len(joints)
     lo, hi = robot.joint_limits
+    pin_lo, pin_hi = _pin_limits(path, joints)
+    assert torch.allclose(lo, pin_lo, atol=1e-12) and torch.allclose(hi, pin_hi, atol=1e-12)
+    assert bool((hi > lo).all())
     g = torch.Generator().manual_seed(0)
-    q = lo + (hi - lo) * torch.rand(20, dof, generator=g, dtype=torch.float64)
+    q = lo + (hi - lo) * torch.rand(20, robot.dof, generator=g, dtype=torch.float64)
     T = robot.forward(q)
     assert T.dtype == torch.float64
-    assert float((T - _pin_fk(path, end, robot.joint_names, q)).abs().max()) < 1e-9
+    assert float((T - _pin_fk(path, end, joints, q)).abs().max()) < 1e-9
+    # each joint moves the end link (a chain that dropped or froze one would pass at q alone)
+    for i in range(robot.dof):
+        dq = torch.zeros(robot.dof, dtype=torch.float64)
+        dq[i] = 0.25 * float(hi[i] - lo[i])
+        assert float((robot.forward(q[:1] + dq) - T[:1]).abs().max()) > 1e-3
+
+
+#: the suite's arms shipped by the URDF recipe alone (panda and ur5 predate it: their own flags)
+BY_RECIPE = ("ur10", "kinova", "z1", "tiago", "baxter")
+
+
+@pytest.mark.parametrize("name", [n for n in SUITE if n in PRETRAINED_NAMES])
+def test_shipped_suite_samplers_are_the_tested_chains(name):
+    from robkinet.pretrained import pretrained_dir
+    from robkinet.scenarios import URDF_TRAIN_DEFAULTS
+
+    rel, end, joints = SUITE[name]
+    scn = rk.pretrained(name).scenario
+    assert scn.name == urdf_spec("example-robot-data:" + rel, end)
+    assert scn.robot.joint_names == joints
+    if name in BY_RECIPE:  # `robkinet train --urdf F --end-link L` with no training flag
+        info = json.loads((pretrained_dir(name) / "config.json").read_text())
+        flags = {"--" + k.replace("_", "-") for k in URDF_TRAIN_DEFAULTS}
+        assert not flags & set(info["command"].replace("--no-", "--").split())
+        assert {k: info["config"][k] for k in URDF_TRAIN_DEFAULTS} == dict(URDF_TRAIN_DEFAULTS)
 
 
 def test_urdf_chain_batch_shapes_dtypes_and_gradients():
@@ -194,3 +258,48 @@ def test_angular_outputs_are_a_config_switch_and_old_runs_keep_theirs():
     del saved["angular"]  # a run saved before the field existed was trained without it
     assert rk.TrainConfig.from_saved(saved).angular is False
     assert rk.TrainConfig.from_dict(saved).angular is True  # a user's partial config: the default
+
+
+def _trained_config(tmp_path, *argv):
+    """The config a tiny `robkinet train` run saved (1 epoch of 64 targets unless argv says)."""
+    run = tmp_path / "run"
+    assert main(["train", *argv, "--n-train", "64", "--n-eval", "16", "--hidden", "8",
+                 "--out", str(run), "--overwrite", "--no-progress"]) == 0
+    return load_config(run / "config.json")
+
+
+def test_cli_trains_a_urdf_robot_with_the_urdf_recipe_where_no_flag_sets_a_field(tmp_path):
+    from robkinet.scenarios import URDF_TRAIN_DEFAULTS
+
+    urdf = ["--urdf", "example-robot-data:" + UR5[0], "--end-link", UR5[1]]
+    recipe = dict(URDF_TRAIN_DEFAULTS)
+    assert {k: getattr(rk.TrainConfig(), k) for k in recipe} != recipe  # it changes something
+    got = _trained_config(tmp_path, *urdf, "--epochs", "1")
+    assert {k: getattr(got, k) for k in recipe} == {**recipe, "epochs": 1}
+    assert (got.n_train, got.hidden) == (64, (8,))
+    # every flag wins over the recipe, a value equal to TrainConfig's default included
+    got = _trained_config(tmp_path, *urdf, "--epochs", "1", "--heads", "1", "--batch-size", "32",
+                          "--lr", "0.003", "--no-redraw-targets", "--grad-pca", "2")
+    assert (got.heads, got.batch_size, got.lr, got.redraw_targets, got.grad_pca) == (1, 32, 3e-3, False, 2)
+    # so does a field a partial --config sets; a run's complete config.json sets every field
+    partial = tmp_path / "partial.json"
+    partial.write_text('{"heads": 2, "epochs": 1}')
+    got = _trained_config(tmp_path, *urdf, "--config", str(partial))
+    assert (got.heads, got.epochs, got.batch_size, got.redraw_targets) == (2, 1, 128, True)
+    saved = tmp_path / "saved.json"
+    saved.write_text(json.dumps({"config": rk.TrainConfig(epochs=1, heads=3).to_dict()}))
+    got = _trained_config(tmp_path, *urdf, "--config", str(saved))
+    assert (got.heads, got.batch_size, got.lr, got.redraw_targets) == (3, 256, 3e-3, False)
+    # a named scenario keeps TrainConfig's defaults
+    got = _trained_config(tmp_path, "--scenario", "planar2", "--epochs", "1")
+    assert got == rk.TrainConfig(epochs=1, n_train=64, n_eval=16, hidden=(8,))
+
+
+def test_train_help_gives_the_urdf_recipe_beside_each_default(capsys):
+    from robkinet.scenarios import URDF_TRAIN_DEFAULTS
+
+    with pytest.raises(SystemExit):
+        main(["train", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    for k, v in URDF_TRAIN_DEFAULTS.items():
+        assert f"[{getattr(rk.TrainConfig(), k)}; URDF robots: {v}]" in text, k
