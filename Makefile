@@ -41,3 +41,8 @@ $(VENV)/.stamp-view: $(VENV)/.stamp-base
 
 view: $(VENV)/.stamp-view
 	$(VENV)/bin/robkinet view --pretrained panda
+
+# the battery Task 2 animation in the README (docs/img/battery_task2.gif, about 40 s)
+.PHONY: gif
+gif: $(VENV)/.stamp-base
+	$(VENV)/bin/robkinet reproduce task2-gif --out docs/img

@@ -17,7 +17,7 @@ LAYERS = {
     "robkinet._version": 0, "robkinet.errors": 0, "robkinet.validation": 0,
     "robkinet.checkpoint": 0, "robkinet.nn": 0, "robkinet.config": 0, "robkinet.metrics": 0,
     "robkinet.kinematics": 1, "robkinet.kinematics.kernels": 1,
-    "robkinet.robots": 2, "robkinet.collision": 2,
+    "robkinet.robots": 2, "robkinet.collision": 2, "robkinet.shapes": 2,
     "robkinet.scenarios": 3, "robkinet.refine": 3,
     "robkinet.methods": 4, "robkinet.methods.lean": 4,
     "robkinet.training": 5, "robkinet.pretrained": 5, "robkinet.export": 5,

@@ -24,6 +24,7 @@ pytest.importorskip("yourdfpy")
 
 import robkinet as rk  # noqa: E402
 from robkinet.cli import main  # noqa: E402
+from robkinet.shapes import dh_arm_shapes  # noqa: E402
 from robkinet.view import SamplerView  # noqa: E402
 
 
@@ -127,6 +128,11 @@ def test_ammr_dc_shows_the_whole_configuration_with_the_tool_down():
         fk = sampler.scenario.robot.forward(full)[0].numpy()
         assert np.allclose(frames[-1], fk, atol=1e-9)
         assert np.allclose(view.robot.base.position[:2], full[0, 1:3].numpy())
+        # drawn from the solids the battery animation draws too
+        solids = dh_arm_shapes(sampler.scenario.robot, view.robot.joint_state)
+        for handle, joint in zip(view.robot.joints, solids.joints, strict=True):
+            assert np.allclose(handle.position, joint.center)
+        assert np.allclose(view.robot.flange.position, solids.flange.center)
         assert len(answer.alternatives) == 2
     finally:
         view.stop()

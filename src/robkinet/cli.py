@@ -169,6 +169,11 @@ def cmd_reproduce(args) -> int:
         from .experiments.battery.report import cli_tasks
 
         return cli_tasks(args, out)
+    if args.what == "task2-gif":
+        from .experiments.battery.animation import GIF_NAME, task2_gif
+
+        print(f"wrote {task2_gif(out / GIF_NAME)}")
+        return 0
     from .errors import InvalidInputError
     from .scenarios import scenario
 
@@ -327,7 +332,9 @@ def _add_reproduce(sub) -> None:
                        "points also carry its noise and tau), or from `robkinet tune` outputs "
                        "(--from-tune). Table 1 trains each method's winner by epochs to 98 % "
                        "DRP, Table 2 its winner by accuracy; runs are resumable and reused.")
-    r.add_argument("what", choices=["table1", "table2", "figures", "tasks"])
+    r.add_argument("what", choices=["table1", "table2", "figures", "tasks", "task2-gif"],
+                   help="task2-gif: the first Task 2 episode of `tasks` as an animated GIF of the "
+                        "meshed AMMR, OUT/battery_task2.gif (`make gif`: into docs/img)")
     r.add_argument("--scenario", default="planar2", help="scenario [planar2]")
     r.add_argument("--seeds", type=int, default=3, help="seeds for table1 [3]")
     r.add_argument("--skip-after-miss", action="store_true",

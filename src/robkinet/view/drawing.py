@@ -24,6 +24,7 @@ import viser
 import viser.transforms as vtf
 
 from ..kinematics import DHChain, MobileBaseArm, PlanarChain
+from ..shapes import ARM_SIZES, COLORS, Cylinder, arm_frames, dh_arm_shapes, pack_shapes
 
 __all__ = ["RobotDrawing", "PlanarDrawing", "DHArmDrawing", "UrdfDrawing", "draw_workstation",
            "load_urdf_model", "wxyz_of", "Rod"]
@@ -54,16 +55,15 @@ class Rod:
         self._length = 1.0
 
     def place(self, a: np.ndarray, b: np.ndarray) -> None:
-        d = np.asarray(b, dtype=np.float64) - np.asarray(a, dtype=np.float64)
-        length = float(np.linalg.norm(d))
-        if length < 1e-6:
+        rod = Cylinder.between(a, b, 0.0)
+        if rod is None:
             self.handle.visible = False
             return
-        if abs(length - self._length) > 1e-9:
-            self.handle.height = length
-            self._length = length
-        self.handle.wxyz = wxyz_of(_z_to(d / length))
-        self.handle.position = (np.asarray(a) + np.asarray(b)) / 2
+        if abs(rod.length - self._length) > 1e-9:
+            self.handle.height = rod.length
+            self._length = rod.length
+        self.handle.wxyz = wxyz_of(_z_to(rod.axis))
+        self.handle.position = rod.center
         self.handle.visible = True
 
     def set_color(self, color: RGB) -> None:
@@ -141,9 +141,10 @@ class PlanarDrawing(RobotDrawing):
 
 class DHArmDrawing(RobotDrawing):
     """A DH arm (the UR10e), on a planar base drawn as a box when the robot is a
-    :class:`~robkinet.kinematics.MobileBaseArm` (the AMMR's base: ψ, x, y)."""
+    :class:`~robkinet.kinematics.MobileBaseArm` (the AMMR's base: ψ, x, y); the solids are
+    :func:`robkinet.shapes.dh_arm_shapes`."""
 
-    def __init__(self, server: viser.ViserServer, robot, name: str, color: RGB = (150, 175, 200),
+    def __init__(self, server: viser.ViserServer, robot, name: str, color: RGB = COLORS["arm"],
                  opacity: float | None = None):
         super().__init__()
         self.robot = robot
@@ -151,59 +152,38 @@ class DHArmDrawing(RobotDrawing):
         self.arm: DHChain = robot.arm if self.mobile else robot
         self.root = server.scene.add_frame(name, show_axes=False)
         self.base = None
+        s = dh_arm_shapes(robot, np.zeros(robot.dof))
         if self.mobile:
-            self.mount_height = float(robot.T_base_mount[2, 3])
-            h = max(self.mount_height - 0.02, 0.05)
-            self.base = server.scene.add_box(f"{name}/base", color=(70, 75, 85) if opacity is None
-                                             else color, dimensions=(0.9, 0.6, h), opacity=opacity)
-            self.base_height = h
-        dark = (55, 60, 70) if opacity is None else color
-        # each joint: a rod for its d offset (along the previous z) and one for its a offset
-        self.rods = [Rod(server, f"{name}/rod{i}", 0.045, color, opacity)
-                     for i in range(2 * self.arm.dof)]
-        self.joints = [server.scene.add_cylinder(f"{name}/joint{i}", radius=0.065, height=0.15,
-                                                 color=dark, opacity=opacity)
-                       for i in range(self.arm.dof)]
-        self.flange = server.scene.add_cylinder(f"{name}/flange", radius=0.04, height=0.03,
-                                                color=(200, 120, 40), opacity=opacity)
+            self.base = server.scene.add_box(f"{name}/base", color=COLORS["base"] if opacity is None
+                                             else color, dimensions=tuple(s.base.size),
+                                             opacity=opacity)
+        dark = COLORS["joint"] if opacity is None else color
+        self.rods = [Rod(server, f"{name}/rod{i}", ARM_SIZES["rod_radius"], color, opacity)
+                     for i in range(len(s.rods))]
+        self.joints = [server.scene.add_cylinder(f"{name}/joint{i}", radius=j.radius,
+                                                 height=j.length, color=dark, opacity=opacity)
+                       for i, j in enumerate(s.joints)]
+        self.flange = server.scene.add_cylinder(f"{name}/flange", radius=s.flange.radius,
+                                                height=s.flange.length, color=COLORS["flange"],
+                                                opacity=opacity)
 
     def frames(self, q: np.ndarray) -> np.ndarray:
         """The arm's base frame then each joint's frame, in the world: ``(dof + 1, 4, 4)``."""
-        qt = torch.as_tensor(q, dtype=torch.float64)
-        if self.mobile:
-            F = self.robot.mount_pose(qt[:3])
-            q_arm = qt[3:]
-        else:
-            F, q_arm = torch.eye(4, dtype=torch.float64), qt
-        A = self.arm.link_transforms(q_arm)
-        out = [F]
-        for i in range(self.arm.dof):
-            out.append(out[-1] @ A[i])
-        return torch.stack(out).numpy()
+        return arm_frames(self.robot, q)
 
     def _draw(self, q):
+        s = dh_arm_shapes(self.robot, q)
         if self.mobile:
-            psi, x, y = q[:3]
-            self.base.wxyz = wxyz_of(_rot_z(psi))
-            self.base.position = (x, y, self.base_height / 2)
-        F = self.frames(q)
-        self.anchor = F[len(F) // 2 - 1, :3, 3]  # the UR10e's elbow
-        a, d = self.arm.a.numpy(), self.arm.d.numpy()
-        for i in range(self.arm.dof):
-            prev, cur = F[i], F[i + 1]
-            if self.arm.modified:  # Rx Tx(a) then Rz Tz(d): a along the previous x, d along z
-                mid = prev[:3, 3] + a[i] * prev[:3, 0]
-                axis_frame = cur
-            else:  # Rz Tz(d) Tx(a) Rx: d along the previous z, a along the new x
-                mid = prev[:3, 3] + d[i] * prev[:3, 2]
-                axis_frame = prev
-            self.rods[2 * i].place(prev[:3, 3], mid)
-            self.rods[2 * i + 1].place(mid, cur[:3, 3])
-            self.joints[i].wxyz = wxyz_of(_z_to(axis_frame[:3, 2]))
-            self.joints[i].position = axis_frame[:3, 3]
-        tool = F[-1]
-        self.flange.wxyz = wxyz_of(tool[:3, :3])
-        self.flange.position = tool[:3, 3] - 0.015 * tool[:3, 2]
+            self.base.wxyz = wxyz_of(s.base.R)
+            self.base.position = s.base.center
+        self.anchor = s.frames[len(s.frames) // 2 - 1, :3, 3]  # the UR10e's elbow
+        for rod, (a, b) in zip(self.rods, s.rods, strict=True):
+            rod.place(a, b)
+        for handle, j in zip(self.joints, s.joints, strict=True):
+            handle.wxyz = wxyz_of(_z_to(j.axis))
+            handle.position = j.center
+        self.flange.wxyz = wxyz_of(_z_to(s.flange.axis))
+        self.flange.position = s.flange.center
 
     def set_color(self, color):
         for rod in self.rods:
@@ -282,8 +262,8 @@ class UrdfDrawing(RobotDrawing):
         self.base = None
         if self.mobile:
             h = max(float(robot.T_base_mount[2, 3]) - 0.02, 0.05)
-            self.base = server.scene.add_box(f"{name}/base", color=(70, 75, 85),
-                                             dimensions=(0.9, 0.6, h),
+            self.base = server.scene.add_box(f"{name}/base", color=COLORS["base"],
+                                             dimensions=(*ARM_SIZES["base_xy"], h),
                                              opacity=opacity if ghost else None)
             self.base_height = h
         collision = ghost and bool(model.collision_scene.geometry)
@@ -381,16 +361,13 @@ def draw_workstation(server: viser.ViserServer, ws, bolts: np.ndarray) -> None:
     """The battery pack (a box up to the lowest bolt height), bolt markers at ``bolts``
     (``(n, 4, 4)`` poses), the keep-out outline and the workcell's edge, under ``/workstation``."""
     (lx, ly), (cx, cy) = ws.pack_size, ws.pack_center
-    top = ws.bolt_height[0]
-    server.scene.add_box("/workstation/pack", color=(60, 110, 80), dimensions=(lx, ly, top),
-                         position=(cx, cy, top / 2))
-    for i, T in enumerate(bolts):
-        x, y, z = T[:3, 3]
-        h = max(z - top, 0.0) + 0.01
-        server.scene.add_cylinder(f"/workstation/bolt{i}/stud", radius=0.012, height=h,
-                                  color=(170, 170, 175), position=(x, y, top + h / 2))
-        server.scene.add_cylinder(f"/workstation/bolt{i}/head", radius=0.022, height=0.012,
-                                  color=(210, 180, 60), position=(x, y, z - 0.006))
+    pack = pack_shapes(np.eye(4), ws.pack_size, ws.pack_center, ws.bolt_height[0], bolts)
+    server.scene.add_box("/workstation/pack", color=COLORS["pack"], dimensions=tuple(pack.box.size),
+                         position=pack.box.center, wxyz=wxyz_of(pack.box.R))
+    for i, (stud, head) in enumerate(zip(pack.studs, pack.heads, strict=True)):
+        for part, c in (("stud", stud), ("head", head)):
+            server.scene.add_cylinder(f"/workstation/bolt{i}/{part}", radius=c.radius,
+                                      height=c.length, color=COLORS[part], position=c.center)
     # keep-out: the footprint grown by the margin (rounded corners); workcell: a circle
     m, n = ws.keep_out_margin, 16
     pts = []
@@ -398,10 +375,10 @@ def draw_workstation(server: viser.ViserServer, ws, bolts: np.ndarray) -> None:
         for j in range(n + 1):
             t = (k + j / n) * math.pi / 2
             pts.append((cx + sx * lx / 2 + m * math.cos(t), cy + sy * ly / 2 + m * math.sin(t)))
-    _polyline(server, "/workstation/keep_out", pts, (200, 60, 60))
+    _polyline(server, "/workstation/keep_out", pts, COLORS["keep_out"])
     r = ws.cell_radius
     circle = [(cx + r * math.cos(t), cy + r * math.sin(t)) for t in np.linspace(0, 2 * math.pi, 97)]
-    _polyline(server, "/workstation/cell", circle, (120, 120, 200))
+    _polyline(server, "/workstation/cell", circle, COLORS["cell"])
 
 
 def _polyline(server, name: str, xy, color: RGB) -> None:

@@ -1,5 +1,5 @@
-"""Task figures: top-down view of an episode, the arm at a bolt (3-D and side view), and an
-animated GIF of Task 2 when pillow is installed. Matplotlib is imported lazily (``robkinet[plot]``)."""
+"""Task figures: top-down view of an episode and the arm at a bolt (3-D and side view); the
+animated GIF of Task 2 is :mod:`.animation`. Matplotlib is imported lazily (``robkinet[plot]``)."""
 
 from __future__ import annotations
 
@@ -12,12 +12,12 @@ from ...plots import _plt, _save
 from .collision import arm_points
 from .workcell import Pack
 
-__all__ = ["task_figures", "plot_topdown", "plot_arm"]
+__all__ = ["task_figures", "plot_topdown", "plot_arm", "footprint_outline"]
 
 _F64 = torch.float64
 
 
-def _outline(pack: Pack, grow: float = 0.0, n: int = 12) -> torch.Tensor:
+def footprint_outline(pack: Pack, grow: float = 0.0, n: int = 12) -> torch.Tensor:
     """World ``(k, 2)`` closed outline of the footprint grown by ``grow`` (rounded corners)."""
     ws = pack.workstation
     cx, cy = ws.pack_center
@@ -33,9 +33,9 @@ def _outline(pack: Pack, grow: float = 0.0, n: int = 12) -> torch.Tensor:
 
 def _draw_cell(ax, ep):
     for p in ep.cell.packs:
-        fp = _outline(p).numpy()
+        fp = footprint_outline(p).numpy()
         ax.fill(fp[:, 0], fp[:, 1], color="0.8", zorder=1)
-        ko = _outline(p, p.workstation.keep_out_margin).numpy()
+        ko = footprint_outline(p, p.workstation.keep_out_margin).numpy()
         ax.plot(ko[:, 0], ko[:, 1], color="tab:red", lw=0.8, ls="--", zorder=2)
         c = p.center_xy
         circ = torch.linspace(0, 2 * math.pi, 121, dtype=_F64)
@@ -187,47 +187,10 @@ def _stadium(a, b, r, n: int = 16):
     return torch.tensor(pts + pts[:1]).numpy()
 
 
-def _gif_task2(ep, rec, arm_model, path):
-    plt = _plt()
-    try:
-        import PIL  # noqa: F401
-        from matplotlib.animation import PillowWriter
-    except ImportError:
-        return None
-    frames = [(s, i) for s in rec["stops"] for i in range(len(s["arm"]))]
-    if not frames:
-        return None
-    fig, ax = plt.subplots(figsize=(5.5, 4.8))
-    writer = PillowWriter(fps=2)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with writer.saving(fig, str(path), dpi=80):
-        for n, (s, i) in enumerate(frames):
-            ax.clear()
-            _draw_cell(ax, ep)
-            T = ep.bolts[0]
-            ax.plot(T[:, 0, 3], T[:, 1, 3], ".", color="0.4")
-            for s2, i2 in frames[:n + 1]:
-                ax.plot([s2["bolts"][i2][0]], [s2["bolts"][i2][1]], ".", color="tab:green", ms=9)
-            base = torch.tensor(s["true"], dtype=_F64)
-            pts = arm_points(arm_model.arm, arm_model.robot.mount_pose(base),
-                             torch.tensor(s["arm"][i], dtype=_F64)).numpy()
-            _draw_base(ax, base, "tab:orange")
-            ax.plot(pts[:, 0], pts[:, 1], color="tab:blue", lw=3)
-            c = ep.cell.packs[0].center_xy
-            ax.set_xlim(float(c[0]) - 2.6, float(c[0]) + 2.6)
-            ax.set_ylim(float(c[1]) - 2.6, float(c[1]) + 2.6)
-            ax.set_aspect("equal")
-            ax.set_title(f"task 2: bolt {n + 1}/{len(frames)} (top view)")
-            writer.grab_frame()
-    plt.close(fig)
-    return path
-
-
 def task_figures(task: str, runs, out_dir: Path, cfg) -> list[Path]:
     """Figures for ``task`` from its ``[(episode, record), ...]`` (the first episode) run with
-    :class:`TaskConfig` ``cfg``: top-down view; for task 2 also the arm at its first bolt and
-    (when pillow is installed) an animated GIF."""
+    :class:`TaskConfig` ``cfg``: top-down view; for task 2 also the arm at its first bolt (its
+    animation: :func:`.animation.task2_gif`)."""
     from .arm import ArmModel
 
     out_dir = Path(out_dir)
@@ -237,7 +200,4 @@ def task_figures(task: str, runs, out_dir: Path, cfg) -> list[Path]:
     if task == "task2" and stops:
         arm = ArmModel(ep.cell, radii=(cfg.link_radius,) * 6, clearance=cfg.box_clearance)
         written.append(plot_arm(ep, stops[0], 0, arm, out_dir / "tasks_arm_at_bolt.png"))
-        gif = _gif_task2(ep, rec, arm, out_dir / "tasks_task2.gif")
-        if gif is not None:
-            written.append(gif)
     return written
