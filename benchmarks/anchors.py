@@ -41,8 +41,10 @@ import math
 import os
 import statistics
 import sys
+import threading
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
@@ -78,7 +80,8 @@ PK = {"num_retries": 10, "max_iterations": 50, "pos_tolerance": 1e-3, "rot_toler
 REPEATS = 3
 FK_TOL = {"float64": 1e-9, "float32": 1e-5}
 
-Solve = Callable[[torch.Tensor], torch.Tensor]  # targets (b, 4, 4) float64 -> q (b, dof)
+#: targets (b, 4, 4) float64, threads -> q (b, dof) in robkinet's order
+Solve = Callable[[torch.Tensor, int], torch.Tensor]
 
 
 @dataclass(frozen=True)
@@ -204,9 +207,22 @@ def pk_fk(chain):
 # -- solvers: targets (b, 4, 4) float64 -> q (b, dof) in robkinet's order ---------------------
 
 
+_POOLS: dict[int, ThreadPoolExecutor] = {}
+
+
 def per_target(fn: Callable[[np.ndarray], np.ndarray]) -> Solve:
-    """A batch solver from a one-target one: one call per target."""
-    return lambda T: torch.from_numpy(np.stack([fn(t) for t in T.numpy()]))
+    """A batch solver from a one-target one: one call per target; with ``threads`` > 1 the
+    targets of a batch are spread over that many Python threads, as a user with that many
+    cores would run them (roboticstoolbox's C++ solvers release the GIL or not: the timing
+    says)."""
+
+    def solve(T: torch.Tensor, threads: int) -> torch.Tensor:
+        if threads == 1 or len(T) == 1:
+            return torch.from_numpy(np.stack([fn(t) for t in T.numpy()]))
+        pool = _POOLS.setdefault(threads, ThreadPoolExecutor(threads))
+        return torch.from_numpy(np.stack(list(pool.map(fn, T.numpy()))))
+
+    return solve
 
 
 def clik(arm: PinArm, rng: np.random.Generator, iterations: int, starts: int, eps: float,
@@ -215,11 +231,15 @@ def clik(arm: PinArm, rng: np.random.Generator, iterations: int, starts: int, ep
     clipped into the limits; a new uniform start after ``iterations``, at most ``starts``."""
     import pinocchio as pin
 
-    model, data, fid = arm.model, arm.data, arm.frame
+    model, fid = arm.model, arm.frame
     lo, hi = model.lowerPositionLimit, model.upperPositionLimit
     damp = damping * np.eye(6)
+    local = threading.local()  # Pinocchio's Data is per thread
 
     def solve(T: np.ndarray) -> np.ndarray:
+        data = getattr(local, "data", None)
+        if data is None:
+            data = local.data = model.createData()
         goal = pin.SE3(T)
         for _ in range(starts):
             q = lo + (hi - lo) * rng.random(model.nq)
@@ -243,7 +263,7 @@ def pk_solver(chain) -> Solve:
     lo, hi = (torch.tensor(v, dtype=chain.dtype) for v in chain.get_joint_limits())
     ik = pk.PseudoInverseIK(chain, joint_limits=torch.stack([lo, hi], dim=1), **PK)
 
-    def solve(T):
+    def solve(T, threads):
         sol = ik.solve(pk.Transform3d(matrix=T.to(chain.dtype)))
         score = torch.where(sol.converged, torch.zeros_like(sol.err_pos), 1 + sol.err_pos + sol.err_rot)
         return sol.solutions[torch.arange(len(T)), score.argmin(dim=1)]
@@ -265,8 +285,8 @@ def solvers(scn, sampler, arm: Arm, seed: int) -> tuple[dict[str, Solve], dict[s
                             "pytorch-kinematics": (pk_fk(chain), "float32")}, seed)
     out = {}
     if sampler is not None:
-        out["robkinet raw"] = lambda T: sampler.sample(T)[0]
-        out["robkinet refined"] = lambda T: sampler.sample(T, refine=True)[0]
+        out["robkinet raw"] = lambda T, threads: sampler.sample(T)[0]  # torch's threads
+        out["robkinet refined"] = lambda T, threads: sampler.sample(T, refine=True)[0]
     out["rtb ik_LM (C++)"] = per_target(lambda t: ets.ik_LM(t, **LM).q)
     out["rtb ik_NR (C++)"] = per_target(lambda t: ets.ik_NR(t, **NR).q)
     out["pinocchio CLIK"] = per_target(clik(pa, np.random.default_rng(seed), **CLIK))
@@ -279,11 +299,11 @@ def solvers(scn, sampler, arm: Arm, seed: int) -> tuple[dict[str, Solve], dict[s
 
 def measure(name: str, solve: Solve, scn, T: torch.Tensor, batch: int, threads: int) -> Row:
     chunks = T.split(batch)
-    solve(chunks[0][:1])  # warm-up
+    solve(chunks[0][:1], threads)  # warm-up
     times, ok = [], []
     for _ in range(REPEATS):
         t0 = time.perf_counter()
-        q = torch.cat([solve(c) for c in chunks])
+        q = torch.cat([solve(c, threads) for c in chunks])
         times.append(time.perf_counter() - t0)
         ok.append(scn.check(q.double(), T.double()).ok)
     n = len(T)
@@ -332,8 +352,11 @@ def header(args, arm: Arm, scn, fk_err: dict[str, float], n: int) -> list[str]:
         f"{PK['num_retries']}, <= {PK['max_iterations']} iterations, its tolerances 1 mm / 1 deg",
         f"- timing: {REPEATS} passes over all targets after one warm-up call; us/target min / "
         "median of the passes; success over the passes; solutions/s = success x targets / median "
-        "pass; x ik_LM = solutions/s over ik_LM's in the same block",
+        "pass; x ik_LM = solutions/s over ik_LM's in the same block; with 2 threads robkinet "
+        "uses torch's and its kernels' threads, the one-target solvers (ik_LM, ik_NR, CLIK) run "
+        "a batch's targets on that many Python threads",
         f"- versions: {versions}, robkinet {rk.__version__}",
+        *([f"- rows left out (--skip): {args.skip}"] if args.skip else []),
         "",
     ]
 
@@ -364,7 +387,10 @@ def main() -> None:
     ap.add_argument("--robot", default="panda", choices=sorted(ARMS))
     ap.add_argument("--targets", type=int, default=1000)
     ap.add_argument("--batches", type=ints, default=[1, 10, 100, 1000], help="e.g. 1,10,100,1000")
-    ap.add_argument("--threads", type=ints, default=[1, 2], help="torch threads, e.g. 1,2")
+    ap.add_argument("--threads", type=ints, default=[1, 2],
+                    help="threads, e.g. 1,2: torch's for robkinet, Python threads for the others")
+    ap.add_argument("--skip", default="", help="comma-separated solver rows to leave out, by a "
+                    "word of their name (e.g. PseudoInverseIK,CLIK)")
     ap.add_argument("--seed", type=int, default=HELD_OUT_SEED, help="targets and CLIK starts")
     ap.add_argument("--out", type=Path, default=None, help="also write the report here")
     args = ap.parse_args()
@@ -376,6 +402,8 @@ def main() -> None:
         print(f"skipping batch sizes {too_big}: larger than --targets {len(T)}", file=sys.stderr)
         args.batches = [b for b in args.batches if b <= len(T)]
     table_, fk_err = solvers(scn, sampler, arm, args.seed)
+    skip = [w.strip() for w in args.skip.split(",") if w.strip()]
+    table_ = {k: v for k, v in table_.items() if not any(w in k for w in skip)}
     rows = run(scn, table_, T, args.batches, args.threads, args.seed)
     text = "\n".join(header(args, arm, scn, fk_err, len(T)) + table(rows)) + "\n"
     print(text)

@@ -102,17 +102,17 @@ def test_a_sampler_with_a_collision_model_takes_the_torch_path(samplers):
     assert lean.calls == before
 
 
-def test_the_fast_path_is_taken_only_for_few_cpu_targets_and_one_attempt(samplers):
-    from robkinet.methods.base import FAST_ROUTE_MAX
-
+def test_the_fast_path_is_taken_only_for_cpu_targets_and_one_attempt(samplers):
     pytest.importorskip("numba")
     s = samplers("planar2")
-    T = s.scenario.sample_targets(FAST_ROUTE_MAX[False] + 1, seed=1)
-    for call in (lambda: s.sample(T), lambda: s.sample(T[:1], attempts=2),
-                 lambda: s.sample_many(T[:1], 1), lambda: s.sample(T[:1].tolist())):
+    T = s.scenario.sample_targets(20, seed=1)
+    for call in (lambda: s.sample(T[:1], attempts=2), lambda: s.sample_many(T[:1], 1)):
         before = dict(lean.calls)
         call()
         assert lean.calls["lean"] == before["lean"]
+    for t in (T, T[:1].tolist()):  # a batch, and a list the torch path validates first
+        (_, _), taken = _fast(s, t, False)
+        assert taken == len(t)
     (_, _), taken = _fast(s, T[:1], False)
     assert taken == 1
     with lean.disabled():
@@ -389,18 +389,48 @@ def test_kernels_cache_in_a_temporary_folder_where_no_other_place_is_writable():
     assert kind == "FunctionCache" and "robkinet-numba" in folder
 
 
-def test_a_small_batch_goes_target_by_target_through_the_fast_route_with_the_same_answers():
-    from robkinet.methods.base import FAST_ROUTE_MAX
+@pytest.mark.parametrize("name", FAST)
+def test_a_batch_goes_through_the_kernels_with_the_torch_paths_answers_on_any_thread_count(
+        name, samplers):
+    """The batch route (every head checked, ranked, refined, the other heads and the restarts in
+    the kernels) answers what the torch path answers, and the same bits on 1 and 2 threads
+    (the batch split in two)."""
+    pytest.importorskip("numba")
+    s = samplers(name)
+    threads = torch.get_num_threads()
+    for dtype in (torch.float32, torch.float64):
+        T = s.scenario.sample_targets(2 * lean.MIN_PER_THREAD + 7, seed=12, dtype=dtype)
+        if name == "planar2":  # out of reach: every head misses, the restarts run and fail
+            T[5] = s.scenario.target_from_values([0.9, 0.1]).to(dtype)[0]
+        for refine in (False, True):
+            before = dict(lean.calls)
+            torch.set_num_threads(1)
+            try:
+                q, ok = s.sample(T, refine=refine)
+                torch.set_num_threads(2)
+                q2, ok2 = s.sample(T, refine=refine)
+            finally:
+                torch.set_num_threads(threads)
+            assert lean.calls["lean"] - before["lean"] == 2 * len(T)
+            assert torch.equal(q, q2) and torch.equal(ok, ok2)
+            with lean.disabled():
+                q_ref, ok_ref = s.sample(T, refine=refine)
+            assert q.dtype == q_ref.dtype == dtype and q.shape == q_ref.shape
+            assert ok.dtype == torch.bool and torch.equal(ok, ok_ref), f"{name} {dtype} {refine}"
+            assert float((q.double() - q_ref.double()).abs().max()) < 1e-5
+            assert torch.equal(s.scenario.check(q, T).ok, ok)  # ok is the float64 check
+            if name == "planar2" and refine:
+                assert not bool(ok[5])
+                assert lean.calls["restarts"] - before["restarts"] >= 2
 
-    s = rk.pretrained("ammr-wbc")
-    T = s.scenario.sample_targets(FAST_ROUTE_MAX[True], seed=12, dtype=torch.float64)
-    before = lean.calls["lean"]
-    q, ok = s.sample(T, refine=True)
-    assert lean.calls["lean"] - before == len(T)
-    with lean.disabled():
-        q_ref, ok_ref = s.sample(T, refine=True)
-    assert torch.equal(ok, ok_ref) and q.dtype == q_ref.dtype and q.shape == q_ref.shape
-    assert float((q - q_ref).abs().max()) < 1e-5
-    before = lean.calls["lean"]
-    s.sample(s.scenario.sample_targets(FAST_ROUTE_MAX[False] + 1, seed=13))  # too many: torch
-    assert lean.calls["lean"] == before
+
+def test_an_invalid_batch_gets_the_torch_paths_error(samplers):
+    pytest.importorskip("numba")
+    s = samplers("panda")
+    T = s.scenario.sample_targets(5, seed=2, dtype=torch.float64)
+    T[3, 0, 3] = float("nan")
+    with pytest.raises(rk.InvalidInputError) as fast:
+        s.sample(T, refine=True)
+    with lean.disabled(), pytest.raises(rk.InvalidInputError) as ref:
+        s.sample(T, refine=True)
+    assert str(fast.value) == str(ref.value) and "nan" in str(fast.value).lower()

@@ -267,7 +267,10 @@ def _left_jacobian_inv(x, y, z, out):
         coef = 1 / 12 + theta * theta / 720
     else:
         coef = 1 / (theta * theta) - (1 + math.cos(theta)) / (2 * theta * math.sin(theta))
-    K = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    K = np.empty((3, 3))  # [x]×, element by element (a nested-list np.array costs ~0.5 µs)
+    K[0, 0], K[0, 1], K[0, 2] = 0.0, -z, y
+    K[1, 0], K[1, 1], K[1, 2] = z, 0.0, -x
+    K[2, 0], K[2, 1], K[2, 2] = -y, x, 0.0
     for i in range(3):
         for j in range(3):
             kk = K[i, 0] * K[0, j] + K[i, 1] * K[1, j] + K[i, 2] * K[2, j]
@@ -672,3 +675,134 @@ def lm(q0, Tt, pre, rk, rk2, ra, axis, prism, index, offset, tail, lo, hi, turn,
         else:
             lam = min(lam * 10, 1e6)
     return q
+
+
+# -- a whole batch: rank, refine, other heads, restarts (Sampler.sample for many targets) ---------
+@_jit
+def _scores_order(res, order):
+    """``order`` = the heads ranked as :meth:`~robkinet.methods.Sampler.rank` ranks them: score
+    = the loss (NaN last, ±inf as ±max), plus 1e6 where the check fails; stable ascending."""
+    h = res.shape[0]
+    big = np.finfo(np.float64).max
+    score = np.empty(h)
+    for j in range(h):
+        v = res[j, 3]
+        if v != v:
+            v = np.inf
+        elif v > big:
+            v = big
+        elif v < -big:
+            v = -big
+        score[j] = v if res[j, 0] != 0 else v + 1e6
+        order[j] = j
+    for j in range(1, h):  # insertion sort: stable, h is small
+        o = order[j]
+        k = j - 1
+        while k >= 0 and score[order[k]] > score[o]:
+            order[k + 1] = order[k]
+            k -= 1
+        order[k + 1] = o
+
+
+@_jit
+def _check_rows(base_ur, Q, T, chain, arm, arm_lo, arm_hi, dh, mount, lo, hi, region, ptol,
+                rtol, w, branch_weight):
+    """:func:`check_joints` or, for a base answered by the arm's closed form,
+    :func:`check_base_ur` (its rows then carry the chosen branch)."""
+    if base_ur:
+        return check_base_ur(Q, T, arm[0], arm[1], arm[2], arm[3], arm[4], arm[5], arm[6],
+                             arm[7], arm[8], arm_lo, arm_hi, dh, mount, lo, hi, region, ptol, rtol,
+                             w, branch_weight)
+    return check_joints(Q, T, chain[0], chain[1], chain[2], chain[3], chain[4], chain[5],
+                        chain[6], chain[7], chain[8], lo, hi, region, ptol, rtol, w)
+
+
+@_jit
+def _refined(c, res_row, T, base_ur, f32, in_lo, in_hi, chain, arm, arm_lo, arm_hi, dh, mount,
+             lo, hi, region, ptol, rtol, w, branch_weight, c_lo, c_hi, turn, rotation, iterations,
+             damping, lm_ptol, lm_rtol, out):
+    """``out`` = the refinement of answer ``c`` (its check row ``res_row``: the arm branch of a
+    base) in the answers' dtype (``f32``: float32 values) inside ``in_lo``/``in_hi``; returns
+    whether it passes the check (``lean.Plan.refined``)."""
+    d = c.shape[0]
+    n = d + 6 if base_ur else d
+    q = np.empty(n)
+    for j in range(d):
+        q[j] = c[j]
+    if base_ur:
+        for j in range(6):
+            q[d + j] = res_row[4 + j]
+    q = lm(q, T, chain[0], chain[1], chain[2], chain[3], chain[4], chain[5], chain[6], chain[7],
+           chain[8], c_lo, c_hi, turn, region, rotation, iterations, damping, lm_ptol, lm_rtol)
+    for j in range(d):
+        v = np.float64(np.float32(q[j])) if f32 else q[j]
+        out[j] = min(max(v, in_lo[j]), in_hi[j])
+    res = _check_rows(base_ur, out.reshape((1, d)), T, chain, arm, arm_lo, arm_hi, dh, mount, lo,
+                      hi, region, ptol, rtol, w, branch_weight)
+    return res[0, 0] != 0
+
+
+@numba.njit(cache=True, error_model="numpy", nogil=True)
+def answer_batch(C, T, starts, first, last, base_ur, refine, f32, in_lo, in_hi, chain, arm,
+                 arm_lo, arm_hi, dh, mount, lo, hi, region, ptol, rtol, w, branch_weight, c_lo,
+                 c_hi, turn, rotation, iterations, damping, lm_ptol, lm_rtol, restart_iterations,
+                 Q, ok, how):
+    """``Sampler.sample(targets, refine=refine)`` for targets ``first … last - 1`` of a batch,
+    each on its own: ``C (n, heads, d)`` every head's answer (float64 values of the answers'
+    dtype, inside ``in_lo``/``in_hi``), ``T (n, 4, 4)`` the targets; the best-ranked head is
+    kept or, with ``refine``, refined, then the other heads best first, then the ``starts
+    (r, d)`` with ``restart_iterations`` steps each, the first that passes kept. Writes
+    ``Q (n, d)``, ``ok (n,)`` and ``how (n,)``: 0 a head as proposed, 1 a refined head, 2 a
+    restart, -1 none passed. Releases the GIL: threads may run disjoint ranges."""
+    h, d = C.shape[1], C.shape[2]
+    order = np.empty(h, dtype=np.int64)
+    ref = np.empty(d)
+    for i in range(first, last):
+        Tt = T[i]
+        res = _check_rows(base_ur, C[i], Tt, chain, arm, arm_lo, arm_hi, dh, mount, lo, hi,
+                          region, ptol, rtol, w, branch_weight)
+        _scores_order(res, order)
+        b = order[0]
+        passed = res[b, 0] != 0
+        Q[i, :] = C[i, b]
+        how[i] = 0 if passed else -1
+        if refine:
+            for k in range(h):
+                j = order[k]
+                if k > 0 and passed:
+                    break
+                if _refined(C[i, j], res[j], Tt, base_ur, f32, in_lo, in_hi, chain, arm, arm_lo,
+                            arm_hi, dh, mount, lo, hi, region, ptol, rtol, w, branch_weight, c_lo,
+                            c_hi, turn, rotation, iterations, damping, lm_ptol, lm_rtol, ref):
+                    Q[i, :] = ref  # the best head's refinement replaces it (an original
+                    passed = True  # that passed is kept only where its refinement fails)
+                    how[i] = 1
+                    break
+                if k == 0 and not passed:
+                    Q[i, :] = ref
+            if not passed:
+                rs = _check_rows(base_ur, starts, Tt, chain, arm, arm_lo, arm_hi, dh, mount, lo,
+                                 hi, region, ptol, rtol, w, branch_weight)
+                for r in range(starts.shape[0]):
+                    if _refined(starts[r], rs[r], Tt, base_ur, f32, in_lo, in_hi, chain, arm,
+                                arm_lo, arm_hi, dh, mount, lo, hi, region, ptol, rtol, w,
+                                branch_weight, c_lo, c_hi, turn, rotation, restart_iterations,
+                                damping, lm_ptol, lm_rtol, ref):
+                        Q[i, :] = ref
+                        passed = True
+                        how[i] = 2
+                        break
+        ok[i] = passed
+
+
+@numba.njit(cache=True, error_model="numpy", nogil=True)
+def rank_batch(C, T, base_ur, chain, arm, arm_lo, arm_hi, dh, mount, lo, hi, region, ptol, rtol,
+               w, branch_weight, order, ok):
+    """:meth:`~robkinet.methods.Sampler.rank` of answers ``C (n, k, d)`` for ``T (n, 4, 4)``:
+    writes ``order (n, k)`` (best first) and ``ok (n, k)`` in that order."""
+    for i in range(C.shape[0]):
+        res = _check_rows(base_ur, C[i], T[i], chain, arm, arm_lo, arm_hi, dh, mount, lo, hi,
+                          region, ptol, rtol, w, branch_weight)
+        _scores_order(res, order[i])
+        for k in range(C.shape[1]):
+            ok[i, k] = res[order[i, k], 0] != 0

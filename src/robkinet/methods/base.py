@@ -13,7 +13,7 @@ from ..errors import InvalidInputError
 from ..scenarios import Scenario
 from ..validation import check_count, check_device, check_poses
 
-__all__ = ["Sampler", "RESTARTS", "RESTART_ITERATIONS", "RESTART_SEED", "FAST_ROUTE_MAX"]
+__all__ = ["Sampler", "RESTARTS", "RESTART_ITERATIONS", "RESTART_SEED"]
 
 #: ``sample(refine=True)``: targets still failing after every head was refined get this many
 #: refinements from uniformly random starts, all at once (a numerical IK's restarts, only for
@@ -22,11 +22,6 @@ __all__ = ["Sampler", "RESTARTS", "RESTART_ITERATIONS", "RESTART_SEED", "FAST_RO
 #: hardest held-out targets, 14 of 64 with 100)
 RESTARTS = 16
 RESTART_ITERATIONS = 50
-#: ``sample()`` answers up to this many CPU targets one by one by the fast route
-#: (:meth:`Sampler._sample_one`) where there is one, without / with ``refine``: below these
-#: sizes a per-target loop of the lean path beats one batched torch call (UR5, 1 thread: batch
-#: 10 refined 1,190 us/target batched in torch against ~90 us a target one by one)
-FAST_ROUTE_MAX = {False: 16, True: 128}
 #: seed of those random starts (fixed: the same call gives the same answers)
 RESTART_SEED = 7_777
 
@@ -158,9 +153,8 @@ class Sampler(ABC):
         passes, and a target that still fails then gets up to :data:`RESTARTS` refinements
         from random starts.
 
-        Up to :data:`FAST_ROUTE_MAX` CPU targets with ``attempts=1`` may be answered one by one
-        by a faster route (:meth:`_sample_one`; a network sampler's is
-        :mod:`robkinet.methods.lean`), with the same answers to rounding.
+        With ``attempts=1`` a faster route may answer instead (:meth:`_sample_fast`; a network
+        sampler's is :mod:`robkinet.methods.lean`), with the same answers to rounding.
 
         ``n`` is deprecated: ``sample(targets, n=K)`` is :meth:`sample_many` ``(targets, K)``.
         """
@@ -171,7 +165,7 @@ class Sampler(ABC):
                 raise InvalidInputError(f"n: expected attempts = 1 with n, got attempts={attempts}")
             return self.sample_many(targets, n, refine=refine)
         if type(attempts) is int and attempts == 1:
-            fast = self._sample_small(targets, bool(refine))  # a few CPU targets: the fast path
+            fast = self._sample_fast(targets, bool(refine))
             if fast is not None:
                 return fast
         attempts = check_count(attempts, "attempts", minimum=1)
@@ -214,27 +208,11 @@ class Sampler(ABC):
             best = cand.gather(1, order[..., None].expand_as(cand))
         return best[:, : int(k)], ok[:, : int(k)]
 
-    def _sample_small(self, targets, refine: bool) -> tuple[torch.Tensor, torch.Tensor] | None:
-        """Up to :data:`FAST_ROUTE_MAX` targets, each by :meth:`_sample_one`; ``None`` (the
-        general path for all of them) as soon as one is not taken."""
-        if (type(targets) is not torch.Tensor or targets.dim() != 3
-                or not 1 <= len(targets) <= FAST_ROUTE_MAX[refine]):
-            return None
-        answers = []
-        for i in range(len(targets)):
-            one = self._sample_one(targets[i : i + 1], refine)
-            if one is None:
-                return None
-            answers.append(one)
-        if len(answers) == 1:
-            return answers[0]
-        return torch.cat([q for q, _ in answers]), torch.cat([ok for _, ok in answers])
-
-    def _sample_one(self, targets, refine: bool) -> tuple[torch.Tensor, torch.Tensor] | None:
+    def _sample_fast(self, targets, refine: bool) -> tuple[torch.Tensor, torch.Tensor] | None:
         """``sample(targets, refine=refine)`` by a faster route where one exists for these
         targets, or ``None`` (default): :meth:`sample` then runs its general path. An
-        override must answer exactly what that path would (to rounding) and leave anything it
-        does not handle, invalid input included, to it."""
+        override must answer exactly what that path would (to rounding) and raise what it
+        raises (or leave the input to it)."""
         return None
 
     def _targets(self, targets) -> torch.Tensor:

@@ -236,6 +236,7 @@ class Plan:
         self.c_lo, self.c_hi = as64(spec.chain.lower), as64(spec.chain.upper)
         self.turn = np.array(spec.chain.revolute, dtype=np.bool_) & (
             (self.c_hi - self.c_lo) >= 2 * math.pi - 1e-9)
+        self.branch_w = 0.0
         if spec.kind == "base-ur":
             arm = spec.arm
             if arm is None or self.out_dim != 3:
@@ -246,6 +247,7 @@ class Plan:
             self.dh = as64(torch.stack([dh[0], dh[1], torch.cos(dh[2]), torch.sin(dh[2])]).numpy())
             self.mount = as64(np.reshape(arm.mount, (4, 4)))
             self.branch_w = float(arm.rotation_weight)
+        self._starts = {}
         defaults = inspect.signature(refinement.refine).parameters
         self.lm_options = tuple(defaults[n].default for n in
                                 ("iterations", "damping", "position_tol", "rotation_tol"))
@@ -286,6 +288,72 @@ class Plan:
                     best, passed = restart, True
         calls["lean"] += 1
         return torch.from_numpy(best.reshape(1, -1).copy()), torch.from_numpy(np.array([passed]))
+
+    def answer_batch(self, cand: torch.Tensor, targets: torch.Tensor, refine: bool = False
+                     ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``sample(targets, refine=refine)`` for a validated CPU batch from every head's
+        answers ``cand (n, heads, out_dim)`` (``NetworkSampler.propose_many``, in the targets'
+        dtype): the ranking, the refinement, the other heads and the restarts of every target
+        in the kernels (:func:`~robkinet.kinematics.kernels.answer_batch`), split over
+        ``torch.get_num_threads()`` threads for large batches. Same answers as the ordinary
+        path to rounding; ``(configs (n, out_dim), ok (n,))``."""
+        npdt = np.float32 if cand.dtype == torch.float32 else np.float64
+        C = np.ascontiguousarray(cand.detach().numpy(), dtype=np.float64)
+        T = np.ascontiguousarray(targets.detach().numpy(), dtype=np.float64)
+        n = C.shape[0]
+        Q = np.empty((n, self.out_dim))
+        ok = np.empty(n, dtype=np.bool_)
+        how = np.empty(n, dtype=np.int64)
+        in_lo, in_hi = (np.asarray(v, dtype=np.float64) for v in self.inward[npdt])
+        default, damping, ptol, rtol = self.lm_options
+        base_ur, check = self.check_args()
+        rest = (base_ur, bool(refine), npdt is np.float32, in_lo, in_hi, self.chain, *check,
+                self.c_lo, self.c_hi, self.turn, self.rot, default, damping, ptol, rtol,
+                RESTART_ITERATIONS, Q, ok, how)
+        starts = self.starts(npdt)
+        parts = _split(n, torch.get_num_threads())
+        if len(parts) == 1:
+            self.k.answer_batch(C, T, starts, 0, n, *rest)
+        else:  # the kernel releases the GIL: disjoint ranges of the batch in parallel
+            for f in [_pool().submit(self.k.answer_batch, C, T, starts, a, b, *rest)
+                      for a, b in parts]:
+                f.result()
+        calls["lean"] += n
+        calls["restarts"] += int((how[ok] == 2).sum() + (~ok).sum()) if refine else 0
+        return torch.from_numpy(Q.astype(npdt)), torch.from_numpy(ok)
+
+    def rank(self, cand: torch.Tensor, targets: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``Sampler.rank`` of CPU answers ``cand (n, k, out_dim)`` for ``targets (n, 4, 4)``
+        in the kernels: ``(order (n, k), ok (n, k) in that order)``."""
+        C = np.ascontiguousarray(cand.detach().numpy(), dtype=np.float64)
+        T = np.ascontiguousarray(targets.detach().numpy(), dtype=np.float64)
+        order = np.empty(C.shape[:2], dtype=np.int64)
+        ok = np.empty(C.shape[:2], dtype=np.bool_)
+        base_ur, check = self.check_args()
+        self.k.rank_batch(C, T, base_ur, self.chain, *check, order, ok)
+        return torch.from_numpy(order), torch.from_numpy(ok)
+
+    def check_args(self) -> tuple[bool, tuple]:
+        """``(base_ur, the check's constants)`` as the batch kernels take them (after the
+        chain): the arm's chain and limits, DH table and mount, the limits, region,
+        tolerances, loss weights and branch weight."""
+        base_ur = self.spec.kind == "base-ur"
+        if base_ur:
+            arm = (self.arm, self.a_lo, self.a_hi, self.dh, self.mount)
+        else:  # unused by the joints' check: placeholders of the same types
+            arm = (self.chain, self.lo, self.hi, _NO_DH, _NO_MOUNT)
+        return base_ur, (*arm, self.lo, self.hi, self.region, self.ptol, self.rtol, self.w,
+                         self.branch_w)
+
+    def starts(self, npdt) -> np.ndarray:
+        """The restarts' :data:`RESTARTS` seeded uniform starts in the answers' dtype (as
+        float64 values), as ``Sampler._refine_from_restarts`` draws them."""
+        if npdt not in self._starts:
+            like = torch.from_numpy(np.empty((0, self.out_dim), dtype=npdt))
+            g = torch.Generator().manual_seed(RESTART_SEED)
+            s = self.scenario.sample_configs(RESTARTS, g, like=like).numpy()
+            self._starts[npdt] = np.ascontiguousarray(s, dtype=np.float64)
+        return self._starts[npdt]
 
     def propose(self, a: np.ndarray) -> np.ndarray:
         """Every head's answer ``(heads, out_dim)`` for the target ``a (4, 4)``, in ``a``'s
@@ -430,3 +498,30 @@ def _target(t) -> np.ndarray | None:
     if max(abs(x), abs(y), abs(z)) >= 3e38:  # beyond float32, which the network works in
         return None
     return np.ascontiguousarray(a)
+
+
+_NO_DH = np.zeros((4, 6))
+_NO_MOUNT = np.eye(4)
+#: a batch is split over threads only in parts of at least this many targets (below it a
+#: thread's start costs more than it saves)
+MIN_PER_THREAD = 32
+_workers = None
+
+
+def _split(n: int, threads: int) -> list[tuple[int, int]]:
+    """``[first, last)`` ranges of ``n`` targets, one per thread used."""
+    k = max(1, min(threads, n // MIN_PER_THREAD))
+    edges = [round(i * n / k) for i in range(k + 1)]
+    return list(zip(edges[:-1], edges[1:], strict=True))
+
+
+def _pool():
+    """The threads :meth:`Plan.answer_batch` runs parts of a batch on (made once)."""
+    global _workers
+    with _lock:
+        if _workers is None:
+            from concurrent.futures import ThreadPoolExecutor
+
+            _workers = ThreadPoolExecutor(max_workers=max(2, os.cpu_count() or 2),
+                                          thread_name_prefix="robkinet-lean")
+    return _workers

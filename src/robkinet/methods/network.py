@@ -49,8 +49,27 @@ class NetworkSampler(Sampler):
     def heads(self):
         return self.net.heads
 
-    def _sample_one(self, targets, refine):
-        """The fast path (:mod:`robkinet.methods.lean`) for one CPU target, where it applies."""
+    def _sample_fast(self, targets, refine):
+        """The fast path (:mod:`robkinet.methods.lean`) where it applies: one CPU target
+        entirely in numpy and the kernels; a batch validated and proposed by the torch path
+        (the same errors, the same heads), then ranked, refined and checked in the kernels."""
+        plan = self._plan()
+        if plan is None:
+            return None
+        if type(targets) is torch.Tensor and targets.shape[:1] == (1,):
+            one = plan.sample(targets, refine)
+            if one is not None:
+                return one
+        targets = self._targets(targets)
+        if not targets.is_cpu or len(targets) == 0:
+            return None
+        with torch.no_grad():
+            return plan.answer_batch(self.propose_many(targets, self.heads), targets, refine)
+
+    def _plan(self):
+        """This sampler's fast-path plan, or ``None`` where the fast path does not apply (it is
+        off, a hook it reproduces is overridden, or the network or scenario has no kernel
+        form)."""
         if not lean.enabled() or self.scenario is None:
             return None
         plan = self._lean_plan
@@ -62,7 +81,7 @@ class NetworkSampler(Sampler):
             return None
         if self.net.training:
             self.net.eval()  # as propose_many does
-        return plan.sample(targets, refine)
+        return plan
 
     def propose_many(self, targets, n):
         if n > self.net.heads:
@@ -73,6 +92,14 @@ class NetworkSampler(Sampler):
         # validated input: the features' own check_poses would repeat sample()'s
         out = self.net(self.scenario.features_unchecked(targets).to(work))
         return self.scenario.inside_limits(out.to(targets.dtype))
+
+    def rank(self, candidates, targets):
+        """:meth:`Sampler.rank`, in the fast path's kernels where it applies (CPU answers), so
+        that every route ranks alike (``sample``'s answer is ``sample_many``'s first)."""
+        plan = self._plan() if candidates.is_cpu and targets.is_cpu else None
+        if plan is None:
+            return super().rank(candidates, targets)
+        return plan.rank(candidates, targets)
 
     def propose(self, targets):
         return self.propose_checked(targets)[0]
