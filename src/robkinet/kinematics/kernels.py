@@ -1,7 +1,9 @@
-"""Compiled float64 kernels for one target at a time: chains in product form, the UR closed form,
-pose errors, the exact check of a few candidate answers and a whole Levenberg–Marquardt run.
+"""Compiled float64 kernels, target by target: chains in product form, the UR closed form, pose
+errors, the exact check of a few candidate answers, a whole Levenberg–Marquardt run, and the
+answering of a whole batch (rank, refine, other heads, restarts; :func:`answer_batch`,
+:func:`rank_batch`, which release the GIL).
 
-They serve the batch-1 fast path of ``sample()`` (:mod:`robkinet.methods.lean`), where torch's
+They serve the fast path of ``sample()`` (:mod:`robkinet.methods.lean`), where torch's
 per-operation overhead (1–4 µs each, hundreds of operations per call) costs far more than the
 arithmetic. Each kernel is a scalar loop that follows the torch formulas it replaces operation
 for operation (:mod:`.chains`, :mod:`.urdf`, :mod:`.ur_ik`, :mod:`.transforms`,
@@ -39,7 +41,7 @@ from .chains import ChainKernelSpec
 from .transforms import hat_so3
 
 __all__ = ["chain_arrays", "forward", "jacobian", "ur_ik_clamped", "check_joints",
-           "check_base_ur", "lm", "CHECK_COLUMNS"]
+           "check_base_ur", "lm", "answer_batch", "rank_batch", "CHECK_COLUMNS"]
 
 HALF_PI = math.pi / 2
 TWO_PI = 2 * math.pi

@@ -1,26 +1,28 @@
-"""The batch-1 fast path of :meth:`NetworkSampler.sample <robkinet.methods.Sampler.sample>`.
+"""The fast path of :meth:`NetworkSampler.sample <robkinet.methods.Sampler.sample>`.
 
 At batch 1 nearly all of ``sample()``'s time is torch's per-operation overhead (hundreds of
-operations at 1–4 µs each), not arithmetic. For one CPU target (``targets`` of shape
-``(1, 4, 4)``, ``attempts=1``) a sampler whose scenario and robot describe themselves to the
-compiled kernels (:meth:`~robkinet.scenarios.Scenario.kernel_spec`,
-:meth:`~robkinet.kinematics.Chain.kernel_spec`) answers here instead:
+operations at 1–4 µs each), not arithmetic; in a batch it is the check of every head and the
+refinement, eager torch over small per-target matrices. A sampler whose scenario and robot
+describe themselves to the compiled kernels (:meth:`~robkinet.scenarios.Scenario.kernel_spec`,
+:meth:`~robkinet.kinematics.Chain.kernel_spec`) answers ``attempts=1`` calls on the CPU here:
 
-* validation once, on 16 Python floats (a hair stricter than
-  :func:`~robkinet.validation.check_poses`: whatever it refuses, and anything unusual — another
-  type, shape, dtype or device — takes the ordinary path, which raises the documented error);
-* the features, the MLP (float32, from the network's own weights, shared, not copied) and the
-  bounded head in numpy;
-* the exact check of every head in float64, the ranking, the refinement (Levenberg–Marquardt
-  from the best head, then the other heads best first) and its re-check in numba kernels
-  (:mod:`robkinet.kinematics.kernels`).
+* **one target** (``(1, 4, 4)``, :meth:`Plan.sample`): validation once, on 16 Python floats (a
+  hair stricter than :func:`~robkinet.validation.check_poses`: whatever it refuses, and anything
+  unusual — another type, shape, dtype or device — takes the batch route, whose torch
+  validation raises the documented error); the features, the MLP (float32, from the network's
+  own weights, shared, not copied) and the bounded head in numpy; then the kernels;
+* **a batch** (:meth:`Plan.answer_batch`): validated and proposed (features, MLP, head) by the
+  torch path itself, then per target in one GIL-free kernel, split over
+  ``torch.get_num_threads()`` threads;
+* in the kernels (:mod:`robkinet.kinematics.kernels`): the exact check of every head in
+  float64, the ranking, the refinement (Levenberg–Marquardt from the best head, then the other
+  heads best first, then the seeded random restarts) and its re-check.
 
 It returns what the ordinary path returns — the same types, dtypes and shapes, answers in the
 targets' dtype inside :meth:`~robkinet.scenarios.Scenario.inside_limits`, ``ok`` from a float64
-check — and hands the rare target that every refined head misses (the random restarts) to the
-ordinary path. The answers agree with it to rounding: float32 sums in another order and
-transcendental functions a unit in the last place apart (``tests/test_lean.py``: ≤ 1e-5 rad
-where both pick the same head, identical ``ok``).
+check. The answers agree with it to rounding: float32 sums in another order and transcendental
+functions a unit in the last place apart (``tests/test_lean.py``: ≤ 1e-5 rad where both pick
+the same head, identical ``ok``); a batch gives the same bits on any thread count.
 
 Without numba (``pip install 'robkinet[fast]'``), for a scenario with a collision model, a
 network or scenario of a kind the kernels do not cover, or with ``ROBKINET_LEAN=0`` in the
