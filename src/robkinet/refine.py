@@ -17,6 +17,16 @@ answers only the base, that is the whole-body sense: the 9-DOF start is the base
 closed-form IK branch (:meth:`~robkinet.scenarios.AmmrDC.full_configuration`), LM moves base and
 arm together, and the refined base is returned — the check then recomputes the arm from it by
 the closed-form IK, which is exact wherever the refined whole-body configuration reaches.
+
+**Collisions.** With ``clearance`` (a scenario whose exact checker gives distances,
+:attr:`~robkinet.scenarios.Scenario.collision`), the residual gains one row, the collision
+residual ``c(q) = Σ max(0, clearance − d)`` over every pair the checker checks (coal's signed
+distances ``d``, self and scene), with its analytic gradient (:func:`clearance_residual`): the
+steps then trade pose error against penetration, so a redundant arm (the Panda) can slide
+along its self-motion out of a board while it keeps the pose. A pair is done only
+when its pose is within tolerance and ``c = 0``. :func:`refine_answers` (what
+``sample(refine=True)`` runs) uses it as a second refinement, for the answers whose pose-only
+refinement reaches the target but collides; without a collision checker nothing changes.
 """
 
 from __future__ import annotations
@@ -29,9 +39,16 @@ from .errors import InvalidInputError
 from .kinematics.transforms import left_jacobian_inv_so3, log_so3
 from .validation import check_count, check_poses, check_trailing
 
-__all__ = ["refine", "refine_answers", "pose_residual", "log_so3", "residual_jacobian"]
+__all__ = ["refine", "refine_answers", "pose_residual", "log_so3", "residual_jacobian",
+           "clearance_residual", "CLEARANCE", "CLEARANCE_ITERATIONS"]
 
 TWO_PI = 2 * math.pi
+#: the clearance (m) the collision-aware refinement keeps between every pair the scenario's exact
+#: collision check checks (the check itself asks only for no contact; 1 mm keeps the linearised
+#: steps from ending in a graze, and 94.5 % of panda-shelf's held-out labels keep it)
+CLEARANCE = 1e-3
+#: LM steps of the collision-aware second refinement (:func:`refine_answers`)
+CLEARANCE_ITERATIONS = 20
 
 
 def pose_residual(T: torch.Tensor, T_target: torch.Tensor, rotation: bool = True) -> torch.Tensor:
@@ -62,6 +79,22 @@ def residual_jacobian(chain, q: torch.Tensor, targets: torch.Tensor, rotation: b
             return r, Jg[:, :3]
         Jw = targets[:, :3, :3].transpose(-1, -2) @ Jg[:, 3:]
         return r, torch.cat([Jg[:, :3], left_jacobian_inv_so3(r[:, 3:]) @ Jw], dim=1)
+
+
+def clearance_residual(scenario, q: torch.Tensor, margin: float = CLEARANCE, gradient: bool = True
+                       ) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """``q (n, robot.dof)`` (the robot's full configuration) → ``(c (n,), ∂c/∂q (n, dof))`` in
+    ``q``'s dtype and device: the collision residual ``c = Σ max(0, margin − d)`` (m) over every
+    pair of the scenario's exact checker (:meth:`~robkinet.collision.CollisionChecker.clearance`:
+    coal's signed distances ``d``, the gradient analytic from their witness points), 0 exactly
+    when every pair keeps ``margin``; the gradient is ``None`` without ``gradient``."""
+    c, g = scenario.collision.clearance(q, margin, gradient)
+    return c.to(q), None if g is None else g.to(q)
+
+
+def _collision_aware(scenario) -> bool:
+    """Whether the scenario's exact collision checker gives the clearance residual."""
+    return callable(getattr(scenario.collision, "clearance", None))
 
 
 class _FullSpace:
@@ -103,7 +136,8 @@ class _FullSpace:
 
 
 def refine(scenario, configs, targets, iterations: int = 10, damping: float = 1e-6,
-           position_tol: float = 1e-9, rotation_tol: float = 1e-9) -> torch.Tensor:
+           position_tol: float = 1e-9, rotation_tol: float = 1e-9,
+           clearance: float | None = None) -> torch.Tensor:
     """Refine ``configs (..., out_dim)`` (the scenario's output space) towards ``targets
     (..., 4, 4)`` with at most ``iterations`` LM steps; returns refined configs of the same shape
     and dtype, inside the constraints (see the module docstring).
@@ -111,6 +145,11 @@ def refine(scenario, configs, targets, iterations: int = 10, damping: float = 1e
     ``damping`` is the initial λ (per pair, adapted). Stops early once every pair is within
     ``position_tol`` metres and ``rotation_tol`` radians (rotation only where the scenario
     constrains it).
+
+    ``clearance`` (m; a scenario with an exact collision checker only): the residual gains the
+    row :func:`clearance_residual` at that margin, so the steps also push every checked pair
+    apart to ``clearance``, and a pair is done only once it keeps it too. ``None`` (default):
+    the pose alone.
     """
     configs = check_trailing(configs, "configs", (scenario.out_dim,))
     targets = check_poses(targets)
@@ -120,6 +159,13 @@ def refine(scenario, configs, targets, iterations: int = 10, damping: float = 1e
     iterations = check_count(iterations, "iterations")
     if not (isinstance(damping, int | float) and math.isfinite(damping) and damping > 0):
         raise InvalidInputError(f"damping: expected a finite number > 0, got {damping!r}")
+    if clearance is not None:
+        if not _collision_aware(scenario):
+            raise InvalidInputError(f"clearance: {scenario.name} has no exact collision checker "
+                                    "with distances (Scenario.collision)")
+        if isinstance(clearance, bool) or not (isinstance(clearance, int | float)
+                                               and math.isfinite(clearance)):
+            raise InvalidInputError(f"clearance: expected a finite number (m) or None, got {clearance!r}")
     batch, dtype = configs.shape[:-1], configs.dtype
     if configs.numel() == 0 or int(iterations) == 0:
         return configs.clone()
@@ -127,7 +173,7 @@ def refine(scenario, configs, targets, iterations: int = 10, damping: float = 1e
     T = targets.reshape(-1, 4, 4).to(dtype=torch.float64, device=configs.device)
     with torch.no_grad():
         q = space.project(space.to_full(configs.reshape(-1, scenario.out_dim).double(), T))
-        q = _lm(space, q, T, int(iterations), float(damping), position_tol, rotation_tol)
+        q = _lm(space, q, T, int(iterations), float(damping), position_tol, rotation_tol, clearance)
     return scenario.inside_limits(space.from_full(q).to(dtype)).reshape(*batch, scenario.out_dim)
 
 
@@ -137,18 +183,40 @@ def _step(J, r, lam, eye):
     return torch.linalg.solve(Jt @ J + lam[:, None, None] * eye, -(Jt @ r[..., None]))[..., 0]
 
 
-def _lm(space, q, T, iterations, damping, position_tol, rotation_tol):
+def _residual(space, q, T, clearance):
+    """The residual ``(n, m)``: the pose rows, then the collision row with a ``clearance``."""
+    r = pose_residual(space.chain.forward_unchecked(q), T, space.rotation)
+    if clearance is None:
+        return r
+    return torch.cat([r, clearance_residual(space.scenario, q, clearance, gradient=False)[0][:, None]], 1)
+
+
+def _residual_jacobian(space, q, T, clearance):
+    """``(r (n, m), J (n, m, dof))``: :func:`residual_jacobian`, plus the collision row."""
+    r, J = residual_jacobian(space.chain, q, T, space.rotation)
+    if clearance is None:
+        return r, J
+    c, g = clearance_residual(space.scenario, q, clearance)
+    return torch.cat([r, c[:, None]], 1), torch.cat([J, g[:, None]], 1)
+
+
+def _lm(space, q, T, iterations, damping, position_tol, rotation_tol, clearance=None):
     """LM on the pairs not yet within tolerance (the active set shrinks as pairs converge):
-    per iteration one FK of the trial step, and one Jacobian where the step was accepted."""
-    chain, rot = space.chain, space.rotation
+    per iteration one FK of the trial step, and one Jacobian where the step was accepted.
+    With a ``clearance``, the residual's last row is the collision residual and a pair is done
+    only once it is 0."""
+    rot = space.rotation
     q = q.clone()
     eye = torch.eye(q.shape[-1], dtype=q.dtype, device=q.device)
     lam = torch.full(q.shape[:1], damping, dtype=q.dtype, device=q.device)
-    r, J = residual_jacobian(chain, q, T, rot)
+    r, J = _residual_jacobian(space, q, T, clearance)
+    pose = 6 if rot else 3
     for it in range(iterations):
         done = r[:, :3].norm(dim=-1) <= position_tol
         if rot:
-            done &= r[:, 3:].norm(dim=-1) <= rotation_tol
+            done &= r[:, 3:pose].norm(dim=-1) <= rotation_tol
+        if clearance is not None:
+            done &= r[:, pose] <= 0
         act = (~done).nonzero().flatten()
         if act.numel() == 0:
             break
@@ -160,13 +228,13 @@ def _lm(space, q, T, iterations, damping, position_tol, rotation_tol):
         if bool(blocked.any()):
             step = torch.where(blocked, 0.0, _step(Ja * (~blocked)[:, None, :], ra, la, eye))
         q_new = space.project(qa + step)
-        r_new = pose_residual(chain.forward_unchecked(q_new), T[act], rot)
+        r_new = _residual(space, q_new, T[act], clearance)
         accept = (r_new * r_new).sum(-1) < (ra * ra).sum(-1)
         lam[act] = torch.where(accept, (la / 10).clamp_min(1e-12), (la * 10).clamp_max(1e6))
         idx = act[accept]
         q[idx], r[idx] = q_new[accept], r_new[accept]
         if it < iterations - 1 and idx.numel():  # the last step needs no Jacobian
-            J[idx] = residual_jacobian(chain, q[idx], T[idx], rot)[1]
+            J[idx] = _residual_jacobian(space, q[idx], T[idx], clearance)[1]
     return q
 
 
@@ -174,10 +242,40 @@ def refine_answers(scenario, configs: torch.Tensor, targets: torch.Tensor, ok: t
                    **options) -> tuple[torch.Tensor, torch.Tensor]:
     """What ``Sampler.sample(refine=True)`` runs: refine ``configs (..., out_dim)``, re-check them
     against ``targets (..., 4, 4)``, and keep an original answer that passed where its refined
-    version does not (a projection can, rarely, cost accuracy). Returns ``(configs, ok)``."""
+    version does not (a projection can, rarely, cost accuracy). Returns ``(configs, ok)``.
+
+    With an exact collision checker (:attr:`~robkinet.scenarios.Scenario.collision`), a pair
+    whose refinement reaches the pose within the limits but collides is refined a second time
+    from its original answer, collision-aware (:func:`refine` with ``clearance``
+    :data:`CLEARANCE`, for :data:`CLEARANCE_ITERATIONS` steps or ``iterations`` if more), and
+    keeps that answer if it passes. The first refinement is the pose alone: its steps cost no
+    distance queries, and its answers already pass for most pairs (see
+    ``benchmarks/collision_anchor.py`` for how many each stage answers on panda-shelf)."""
     refined = refine(scenario, configs, targets, **options)
     flat = refined.reshape(-1, scenario.out_dim)
     T = targets.reshape(-1, 4, 4).to(flat)
-    new_ok = scenario.check(flat, T).ok.view(ok.shape)
+    res = scenario.check(flat, T)
+    new_ok = res.ok.view(ok.shape)
+    if _collision_aware(scenario):
+        retry = _reached_but_colliding(scenario, res) & ~ok.reshape(-1)
+        if bool(retry.any()):
+            idx = retry.nonzero().flatten()
+            options["iterations"] = max(CLEARANCE_ITERATIONS, options.get("iterations", 10))
+            second = refine(scenario, configs.reshape(-1, scenario.out_dim)[idx], T[idx],
+                            clearance=CLEARANCE, **options)
+            passed = scenario.check(second, T[idx]).ok
+            flat, new_ok = flat.clone(), new_ok.clone()
+            flat[idx[passed]] = second[passed]
+            new_ok.view(-1)[idx[passed]] = True
+            refined = flat.view(refined.shape)
     keep_old = ok & ~new_ok
     return torch.where(keep_old[..., None], configs, refined), new_ok | ok
+
+
+def _reached_but_colliding(scenario, res) -> torch.Tensor:
+    """``(n,)`` bool: the check ``res`` found the pose within tolerance, the joints within limits,
+    and a collision."""
+    reached = res.in_limits & (res.position_error <= scenario.position_tolerance) & ~res.collision_free
+    if scenario.rotation_tolerance is not None:
+        reached &= res.rotation_error <= scenario.rotation_tolerance
+    return reached

@@ -226,6 +226,9 @@ class CollisionChecker:
         self.convex = bool(convex)
         self.joint_names = self._joint_order(joint_names, end_link)
         self._columns, self._base_q = self._joint_map(held or {})
+        #: each column of ``q``'s index in Pinocchio's velocity (and Jacobian columns)
+        self._velocity_columns = [model.joints[self._joint_id(n)].idx_v for n in self.joint_names]
+        self._bounding: dict[str, np.ndarray] | None = None  # the broad phase's, made on first use
         self._link_geometries = self._robot_geometries()
         n_robot = geom.ngeoms
         self.srdf = self._self_pairs(srdf)
@@ -470,6 +473,100 @@ class CollisionChecker:
         mind_t = torch.from_numpy(mind)
         return CollisionResult(torch.from_numpy(free), mind_t, worst, (-mind_t).clamp(min=0.0),
                                None if table is None else torch.from_numpy(table), self.pair_names)
+
+    def _bounds(self) -> dict[str, np.ndarray]:
+        """The broad phase's constants (made once): each geometry's bounding sphere (centre in
+        its joint's frame, radius: coal's local AABB's), each obstacle's world AABB, and the
+        pairs' geometry indices."""
+        if self._bounding is None:
+            geom = self.geometry_model
+            objs = geom.geometryObjects
+            centre, radius, lo, hi = [], [], [], []
+            for go in objs:
+                go.geometry.computeLocalAABB()
+                centre.append(go.placement.act(np.asarray(go.geometry.aabb_center)))
+                radius.append(float(go.geometry.aabb_radius))
+                # fixed geometries (obstacles): their AABB in the world, from the local box's corners
+                box = go.geometry.aabb_local
+                corners = np.array([[(box.max_ if k >> i & 1 else box.min_)[i] for i in range(3)]
+                                    for k in range(8)])
+                world = corners @ go.placement.rotation.T + go.placement.translation
+                lo.append(world.min(0))
+                hi.append(world.max(0))
+            pairs = np.array([[p.first, p.second] for p in geom.collisionPairs], dtype=np.int64
+                             ).reshape(-1, 2)
+            self._bounding = {"centre": np.array(centre).reshape(-1, 3), "radius": np.array(radius),
+                              "joint": np.array([go.parentJoint for go in objs], dtype=np.int64),
+                              "lo": np.array(lo).reshape(-1, 3), "hi": np.array(hi).reshape(-1, 3),
+                              "pairs": pairs}
+        return self._bounding
+
+    def _candidates(self, margin: float) -> np.ndarray:
+        """After forward kinematics (``self.data``): the pairs whose bounds are closer than
+        ``margin``; every other pair's distance is at least ``margin``."""
+        b, data = self._bounds(), self.data
+        R = np.array([data.oMi[j].rotation for j in range(self.model.njoints)])
+        t = np.array([data.oMi[j].translation for j in range(self.model.njoints)])
+        j = b["joint"]
+        c = (R[j] @ b["centre"][..., None])[..., 0] + t[j]  # bounding-sphere centres, world
+        a, o = b["pairs"][:, 0], b["pairs"][:, 1]
+        fixed = j[o] == 0  # the second body an obstacle: its world AABB
+        gap = np.linalg.norm(np.maximum(np.maximum(b["lo"][o] - c[a], c[a] - b["hi"][o]), 0.0), axis=1)
+        gap = np.where(fixed, gap, np.linalg.norm(c[a] - c[o], axis=1) - b["radius"][o])
+        return np.nonzero(gap - b["radius"][a] < margin)[0]
+
+    def clearance(self, q, margin: float, gradient: bool = True
+                  ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """``q (n, dof)`` → ``(cost (n,), gradient (n, dof))``, float64 (the gradient ``None``
+        without ``gradient``): the clearance cost ``Σ max(0, margin − d)`` (m) over every checked
+        pair's signed distance ``d`` (coal's, as :meth:`check` computes it: the gap, or minus the
+        penetration depth), 0 exactly when every pair keeps ``margin``, and its gradient in
+        ``q``. A broad phase (bounding spheres of the robot's geometries, the obstacles' AABBs)
+        skips the pairs that cannot be closer than ``margin``.
+
+        The gradient is analytic: coal's witness points ``p₁, p₂`` (on the pair's first and
+        second body, ``p₂ − p₁ = d n`` with its unit normal ``n``) move with their bodies, so
+        ``∂d/∂q = nᵀ (J(p₂) − J(p₁))`` with ``J(p)`` the linear Jacobian of a point fixed on its
+        body (Pinocchio's joint Jacobians, world-aligned; 0 for an obstacle). ``d`` is piecewise
+        smooth (its witness features change at edges and faces), so the gradient is that of the
+        smooth piece ``q`` is on.
+        """
+        pin = _pin()
+        if isinstance(margin, bool) or not isinstance(margin, int | float) or not math.isfinite(margin):
+            raise InvalidInputError(f"margin: expected a finite number (m), got {margin!r}")
+        Q = self.full_configuration(q)
+        model, data, geom, gdata = self.model, self.data, self.geometry_model, self.geometry_data
+        joint_of = self._bounds()["joint"]
+        cost, grad = np.zeros(len(Q)), np.zeros((len(Q), self.dof))
+        frame = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        for r, row in enumerate(Q):
+            if gradient:
+                pin.computeJointJacobians(model, data, row)  # and the forward kinematics
+            else:
+                pin.forwardKinematics(model, data, row)
+            pin.updateGeometryPlacements(model, data, geom, gdata)
+            near = [(p, res) for p in self._candidates(margin)
+                    if (res := pin.computeDistance(geom, gdata, int(p))).min_distance < margin]
+            cost[r] = sum(margin - res.min_distance for _, res in near)
+            if not near or not gradient:
+                continue
+            g, jacobians = np.zeros(model.nv), {}
+            for p, res in near:
+                pair = geom.collisionPairs[int(p)]
+                n = np.asarray(res.normal)
+                for body, point, sign in ((pair.first, res.getNearestPoint1(), 1.0),
+                                          (pair.second, res.getNearestPoint2(), -1.0)):
+                    j = int(joint_of[body])
+                    if j == 0:  # fixed in the world: an obstacle
+                        continue
+                    if j not in jacobians:
+                        jacobians[j] = pin.getJointJacobian(model, data, j, frame)
+                    J = jacobians[j]
+                    lever = np.asarray(point) - data.oMi[j].translation
+                    # the cost's gradient is −∂d/∂q: +nᵀ J(p₁) − nᵀ J(p₂)
+                    g += sign * (n @ J[:3] + np.cross(lever, n) @ J[3:])
+            grad[r] = g[self._velocity_columns]
+        return torch.from_numpy(cost), torch.from_numpy(grad) if gradient else None
 
     def __repr__(self) -> str:
         return (f"CollisionChecker({self.urdf.name}, dof={self.dof}, {len(self.scene)} obstacles, "
