@@ -247,8 +247,9 @@ def refine_answers(scenario, configs: torch.Tensor, targets: torch.Tensor, ok: t
     With an exact collision checker (:attr:`~robkinet.scenarios.Scenario.collision`), a pair
     whose refinement reaches the pose within the limits but collides is refined a second time
     from its original answer, collision-aware (:func:`refine` with ``clearance``
-    :data:`CLEARANCE`, for :data:`CLEARANCE_ITERATIONS` steps or ``iterations`` if more), and
-    keeps that answer if it passes. The first refinement is the pose alone: its steps cost no
+    :data:`CLEARANCE`, for :data:`CLEARANCE_ITERATIONS` steps whatever ``iterations`` says: on
+    panda-shelf the random restarts' 50 found no more answers than 20, in more time), and keeps
+    that answer if it passes. The first refinement is the pose alone: its steps cost no
     distance queries, and its answers already pass for most pairs (see
     ``benchmarks/collision_anchor.py`` for how many each stage answers on panda-shelf)."""
     refined = refine(scenario, configs, targets, **options)
@@ -260,7 +261,7 @@ def refine_answers(scenario, configs: torch.Tensor, targets: torch.Tensor, ok: t
         retry = _reached_but_colliding(scenario, res) & ~ok.reshape(-1)
         if bool(retry.any()):
             idx = retry.nonzero().flatten()
-            options["iterations"] = max(CLEARANCE_ITERATIONS, options.get("iterations", 10))
+            options["iterations"] = CLEARANCE_ITERATIONS
             second = refine(scenario, configs.reshape(-1, scenario.out_dim)[idx], T[idx],
                             clearance=CLEARANCE, **options)
             passed = scenario.check(second, T[idx]).ok

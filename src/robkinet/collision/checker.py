@@ -443,8 +443,10 @@ class CollisionChecker:
     def check(self, q, distances: bool = True, all_pairs: bool = False) -> CollisionResult:
         """Check ``q (n, dof)`` (robkinet's joint order; any float dtype or device, computed in
         float64) for collisions: ``pin.computeCollisions`` per row and, with ``distances``
-        (default), ``pin.computeDistances`` for the signed distances; ``all_pairs`` also
-        returns every pair's distance. Joint limits are not checked.
+        (default), the closest pair's signed distance (coal's, for the pairs whose bounding
+        volumes could be closer than the closest found so far: the same pair and distance as
+        ``pin.computeDistances``, in a fraction of its time); ``all_pairs`` also returns every
+        pair's distance (``pin.computeDistances``). Joint limits are not checked.
 
         Raises :class:`~robkinet.errors.InvalidInputError` on a wrong shape or NaN/inf.
         """
@@ -461,13 +463,14 @@ class CollisionChecker:
             # stop at the first colliding pair: only whether there is one is used
             collided = pin.computeCollisions(model, data, geom, gdata, row, True)
             free[r] = not collided
-            if distances or all_pairs:
+            if all_pairs:
                 k = pin.computeDistances(model, data, geom, gdata, row)
+                table[r] = [d.min_distance for d in gdata.distanceResults]
                 if P:
-                    mind[r] = gdata.distanceResults[k].min_distance
-                    worst[r] = self.pair_names[k]
-                if all_pairs:
-                    table[r] = [d.min_distance for d in gdata.distanceResults]
+                    mind[r], worst[r] = gdata.distanceResults[k].min_distance, self.pair_names[k]
+            elif distances and P:  # the closest pair only, behind the broad phase
+                mind[r], k = self._closest_pair()
+                worst[r] = self.pair_names[k]
             elif collided:  # stopped at the first colliding pair: find it
                 worst[r] = next(self.pair_names[p] for p in range(P) if results[p].isCollision())
         mind_t = torch.from_numpy(mind)
@@ -501,19 +504,38 @@ class CollisionChecker:
                               "pairs": pairs}
         return self._bounding
 
-    def _candidates(self, margin: float) -> np.ndarray:
-        """After forward kinematics (``self.data``): the pairs whose bounds are closer than
-        ``margin``; every other pair's distance is at least ``margin``."""
+    def _lower_bounds(self) -> np.ndarray:
+        """After forward kinematics (``self.data``): ``(pairs,)`` a lower bound on each pair's
+        signed distance — that of the first body's bounding sphere to the second's (a robot
+        body) or to its world AABB (a body fixed in the world). Signed distance only grows when
+        a set shrinks (a penetration depth too), so the bound holds whether the pair is apart or
+        not."""
         b, data = self._bounds(), self.data
         R = np.array([data.oMi[j].rotation for j in range(self.model.njoints)])
         t = np.array([data.oMi[j].translation for j in range(self.model.njoints)])
         j = b["joint"]
         c = (R[j] @ b["centre"][..., None])[..., 0] + t[j]  # bounding-sphere centres, world
         a, o = b["pairs"][:, 0], b["pairs"][:, 1]
-        fixed = j[o] == 0  # the second body an obstacle: its world AABB
-        gap = np.linalg.norm(np.maximum(np.maximum(b["lo"][o] - c[a], c[a] - b["hi"][o]), 0.0), axis=1)
-        gap = np.where(fixed, gap, np.linalg.norm(c[a] - c[o], axis=1) - b["radius"][o])
-        return np.nonzero(gap - b["radius"][a] < margin)[0]
+        out = np.maximum(b["lo"][o] - c[a], c[a] - b["hi"][o])  # the box's SDF at the centre
+        box = np.linalg.norm(np.maximum(out, 0.0), axis=1) + np.minimum(out.max(1), 0.0)
+        spheres = np.linalg.norm(c[a] - c[o], axis=1) - b["radius"][o]
+        return np.where(j[o] == 0, box, spheres) - b["radius"][a]
+
+    def _closest_pair(self) -> tuple[float, int]:
+        """After forward kinematics and the geometry placements: ``(signed distance, pair)`` of
+        the closest pair, exactly as ``pin.computeDistances`` finds it, computing the pairs in
+        the order of their lower bounds until the next bound is no closer (``(inf, -1)``
+        without pairs)."""
+        pin, geom, gdata = _pin(), self.geometry_model, self.geometry_data
+        bound = self._lower_bounds()
+        best, k = math.inf, -1
+        for p in np.argsort(bound, kind="stable"):
+            if bound[p] >= best:
+                break
+            d = pin.computeDistance(geom, gdata, int(p)).min_distance
+            if d < best:
+                best, k = d, int(p)
+        return best, k
 
     def clearance(self, q, margin: float, gradient: bool = True
                   ) -> tuple[torch.Tensor, torch.Tensor | None]:
@@ -545,7 +567,7 @@ class CollisionChecker:
             else:
                 pin.forwardKinematics(model, data, row)
             pin.updateGeometryPlacements(model, data, geom, gdata)
-            near = [(p, res) for p in self._candidates(margin)
+            near = [(p, res) for p in np.nonzero(self._lower_bounds() < margin)[0]
                     if (res := pin.computeDistance(geom, gdata, int(p))).min_distance < margin]
             cost[r] = sum(margin - res.min_distance for _, res in near)
             if not near or not gradient:
