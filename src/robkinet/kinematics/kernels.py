@@ -725,7 +725,7 @@ def _refined(c, res_row, T, base_ur, f32, in_lo, in_hi, chain, arm, arm_lo, arm_
              damping, lm_ptol, lm_rtol, out):
     """``out`` = the refinement of answer ``c`` (its check row ``res_row``: the arm branch of a
     base) in the answers' dtype (``f32``: float32 values) inside ``in_lo``/``in_hi``; returns
-    whether it passes the check (``lean.Plan.refined``)."""
+    whether it passes the check (``refine_answers`` for one answer)."""
     d = c.shape[0]
     n = d + 6 if base_ur else d
     q = np.empty(n)

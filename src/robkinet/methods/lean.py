@@ -73,7 +73,6 @@ _ACTIVATIONS = {
     torch.nn.ReLU: lambda x: np.maximum(x, np.float32(0.0)),
     torch.nn.Tanh: np.tanh,
 }
-_F64_MAX = float(np.finfo(np.float64).max)
 
 
 def enabled() -> bool:
@@ -213,6 +212,8 @@ class Plan:
             inf = torch.full((self.out_dim,), math.inf, dtype=dt)
             self.inward[npdt] = (scenario.inside_limits(-inf).numpy().copy(),
                                  scenario.inside_limits(inf).numpy().copy())
+        self.inward64 = {t: tuple(np.asarray(v, dtype=np.float64) for v in lim)
+                         for t, lim in self.inward.items()}
         # -- features
         if spec.features == "pose" and len(spec.feature_params) == 6:
             c = np.array(spec.feature_params[:3], dtype=np.float64)
@@ -266,30 +267,10 @@ class Plan:
         a = _target(targets)
         if a is None:
             return None
-        T = a.astype(np.float64)
         cand = self.propose(a)  # (heads, out_dim) in the targets' dtype
-        res, arm = self.check(cand, T)
-        ok = res[:, 0] != 0
-        score = self.scores(ok, res[:, 3]) if self.heads > 1 else [0.0]
-        b = min(range(len(score)), key=score.__getitem__)  # Sampler.rank's first: the first least
-        best, passed = cand[b], bool(ok[b])
-        if refine:
-            ref, ref_ok = self.refined(cand[b], T, arm, b)
-            if ref_ok or not passed:  # keep an original answer that passed and its refinement does not
-                best = ref
-            passed = passed or ref_ok
-            for j in sorted(range(len(score)), key=score.__getitem__)[1:] if not passed else ():
-                ref, ref_ok = self.refined(cand[j], T, arm, j)
-                if ref_ok:
-                    best, passed = ref, True
-                    break
-            if not passed:  # every head missed: the random restarts, as the ordinary path runs them
-                calls["restarts"] += 1
-                restart = self.restarts(T, cand.dtype)
-                if restart is not None:
-                    best, passed = restart, True
-        calls["lean"] += 1
-        return torch.from_numpy(best.reshape(1, -1).copy()), torch.from_numpy(np.array([passed]))
+        Q, ok = self.answer(cand[None].astype(np.float64), a[None].astype(np.float64),
+                            cand.dtype.type, refine)
+        return torch.from_numpy(Q.astype(cand.dtype)), torch.from_numpy(ok)
 
     def answer_batch(self, cand: torch.Tensor, targets: torch.Tensor, refine: bool = False
                      ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -302,11 +283,19 @@ class Plan:
         npdt = np.float32 if cand.dtype == torch.float32 else np.float64
         C = np.ascontiguousarray(cand.detach().numpy(), dtype=np.float64)
         T = np.ascontiguousarray(targets.detach().numpy(), dtype=np.float64)
+        Q, ok = self.answer(C, T, npdt, refine)
+        return torch.from_numpy(Q.astype(npdt)), torch.from_numpy(ok)
+
+    def answer(self, C: np.ndarray, T: np.ndarray, npdt, refine: bool
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """The kernels' answers ``(Q (n, out_dim) float64, ok (n,))`` for every head's answers
+        ``C (n, heads, out_dim)`` (float64 values of the answers' dtype ``npdt``) and targets
+        ``T (n, 4, 4)`` (float64, C-contiguous)."""
         n = C.shape[0]
         Q = np.empty((n, self.out_dim))
         ok = np.empty(n, dtype=np.bool_)
         how = np.empty(n, dtype=np.int64)
-        in_lo, in_hi = (np.asarray(v, dtype=np.float64) for v in self.inward[npdt])
+        in_lo, in_hi = self.inward64[npdt]
         default, damping, ptol, rtol = self.lm_options
         base_ur, check = self.check_args()
         rest = (base_ur, bool(refine), npdt is np.float32, in_lo, in_hi, self.chain, *check,
@@ -322,7 +311,7 @@ class Plan:
                 f.result()
         calls["lean"] += n
         calls["restarts"] += int((how[ok] == 2).sum() + (~ok).sum()) if refine else 0
-        return torch.from_numpy(Q.astype(npdt)), torch.from_numpy(ok)
+        return Q, ok
 
     def rank(self, cand: torch.Tensor, targets: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``Sampler.rank`` of CPU answers ``cand (n, k, out_dim)`` for ``targets (n, 4, 4)``
@@ -416,61 +405,6 @@ class Plan:
             return clamped
         through = q + (clamped - q)  # the straight-through clamp, bit for bit
         return through if self.bound == "clamp" else np.where(self.through, through, clamped)
-
-    def check(self, cand: np.ndarray, T: np.ndarray):
-        """The float64 check of answers ``cand (k, out_dim)``: rows ``(ok, position error,
-        rotation error, loss)`` and, for a base answered by the arm's closed form, the arms
-        ``(k, 6)`` (else ``None``)."""
-        Q = np.ascontiguousarray(cand, dtype=np.float64)
-        k = self.k
-        if self.spec.kind == "joints":
-            return k.check_joints(Q, T, *self.chain, self.lo, self.hi, self.region, self.ptol,
-                                  self.rtol, self.w), None
-        res = k.check_base_ur(Q, T, *self.arm, self.a_lo, self.a_hi, self.dh, self.mount, self.lo,
-                              self.hi, self.region, self.ptol, self.rtol, self.w, self.branch_w)
-        return res, res[:, 4:]
-
-    @staticmethod
-    def scores(ok: np.ndarray, loss: np.ndarray) -> list[float]:
-        """``Sampler.rank``'s score of each head: its loss (NaN last), plus 1e6 where it fails;
-        a stable sort of them is the ranking (passing heads first, then by loss, ties in head
-        order)."""
-        score = []
-        for passed, v in zip(ok.tolist(), loss.tolist(), strict=True):
-            if not -_F64_MAX <= v <= _F64_MAX:  # torch.nan_to_num(nan=inf)
-                v = math.inf if v != v else math.copysign(_F64_MAX, v)
-            score.append(v if passed else v + 1e6)
-        return score
-
-    def restarts(self, T: np.ndarray, dtype) -> np.ndarray | None:
-        """``Sampler._refine_from_restarts`` for one target: the same :data:`RESTARTS` seeded
-        uniform starts, each refined with :data:`RESTART_ITERATIONS` steps; the first that
-        passes, or ``None``."""
-        like = torch.from_numpy(np.empty((0, self.out_dim), dtype=dtype))
-        g = torch.Generator().manual_seed(RESTART_SEED)
-        starts = self.scenario.sample_configs(RESTARTS, g, like=like).numpy()
-        _, arm = self.check(starts, T)
-        for r in range(RESTARTS):
-            q, ok = self.refined(starts[r], T, arm, r, RESTART_ITERATIONS)
-            if ok:
-                return q
-        return None
-
-    def refined(self, c: np.ndarray, T: np.ndarray, arm, j: int,
-                iterations: int | None = None) -> tuple[np.ndarray, bool]:
-        """``refine_answers`` for one answer ``c`` (head ``j``; ``iterations`` LM steps, default
-        :func:`~robkinet.refine.refine`'s): the refined answer in ``c``'s dtype and whether it
-        passes the check."""
-        q = c.astype(np.float64)
-        if arm is not None:  # the whole body: the base with its best closed-form branch
-            q = np.concatenate([q, arm[j]])
-        default, damping, ptol, rtol = self.lm_options
-        iterations = default if iterations is None else iterations
-        q = self.k.lm(q, T, *self.chain, self.c_lo, self.c_hi, self.turn, self.region, self.rot,
-                      iterations, damping, ptol, rtol)
-        lo, hi = self.inward[c.dtype.type]
-        out = np.minimum(np.maximum(q[: self.out_dim].astype(c.dtype), lo), hi)
-        return out, bool(self.check(out[None], T)[0][0, 0])
 
 
 def _target(t) -> np.ndarray | None:
