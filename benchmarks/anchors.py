@@ -54,6 +54,7 @@ import torch
 
 import robkinet as rk
 from robkinet.kinematics.urdf import EXAMPLE_PREFIX, example_urdf
+from robkinet.pretrained import PRETRAINED_NAMES
 from robkinet.scenarios import HELD_OUT_SEED, urdf_spec
 
 
@@ -61,14 +62,23 @@ from robkinet.scenarios import HELD_OUT_SEED, urdf_spec
 class Arm:
     urdf: str  #: path inside example-robot-data's robots/ folder
     end_link: str
-    pretrained: str | None  #: robkinet's shipped sampler for it, or None
+    name: str  #: robkinet's shipped sampler for it, where there is one (``rk.pretrained(name)``)
+
+    @property
+    def pretrained(self) -> str | None:
+        return self.name if self.name in PRETRAINED_NAMES else None
 
 
-ARMS = {
-    "panda": Arm("panda_description/urdf/panda.urdf", "panda_hand", "panda"),
-    "ur5": Arm("ur_description/urdf/ur5_robot.urdf", "tool0", "ur5"),
-    "ur10": Arm("ur_description/urdf/ur10_robot.urdf", "tool0", None),
-}
+#: the arm suite (every chain from its URDF's root)
+ARMS = {a.name: a for a in (
+    Arm("panda_description/urdf/panda.urdf", "panda_hand", "panda"),
+    Arm("ur_description/urdf/ur5_robot.urdf", "tool0", "ur5"),
+    Arm("ur_description/urdf/ur10_robot.urdf", "tool0", "ur10"),
+    Arm("kinova_description/robots/kinova.urdf", "j2s6s200_end_effector", "kinova"),
+    Arm("z1_description/urdf/z1.urdf", "link06", "z1"),
+    Arm("tiago_description/robots/tiago_no_hand.urdf", "arm_tool_link", "tiago"),
+    Arm("baxter_description/urdf/baxter.urdf", "left_gripper", "baxter"),
+)}
 
 #: roboticstoolbox's C++ solvers, one call per target
 LM = {"ilimit": 30, "slimit": 100, "tol": 5e-7, "joint_limits": True, "method": "chan", "k": 1.0}
@@ -133,7 +143,21 @@ class PinArm:
     model: object
     data: object
     frame: int
-    index: np.ndarray  #: index[k] = Pinocchio's q index of robkinet's joint k
+    index: np.ndarray  #: index[k] = Pinocchio's first q index of robkinet's joint k
+    turn: np.ndarray  #: turn[k]: joint k is continuous, (cos, sin) at index[k], index[k] + 1
+
+    def to_pin(self, x: np.ndarray) -> np.ndarray:
+        """robkinet's joint values → Pinocchio's ``q``."""
+        qp = np.zeros(self.model.nq)
+        qp[self.index] = np.where(self.turn, np.cos(x), x)
+        qp[self.index[self.turn] + 1] = np.sin(x[self.turn])
+        return qp
+
+    def from_pin(self, qp: np.ndarray) -> np.ndarray:
+        """Pinocchio's ``q`` → robkinet's joint values."""
+        x = qp[self.index].copy()
+        x[self.turn] = np.arctan2(qp[self.index[self.turn] + 1], qp[self.index[self.turn]])
+        return x
 
 
 def pin_arm(path: Path, end_link: str, joint_names) -> PinArm:
@@ -143,11 +167,22 @@ def pin_arm(path: Path, end_link: str, joint_names) -> PinArm:
     full = pin.buildModelFromUrdf(str(path))
     lock = [j for j in range(1, full.njoints) if full.names[j] not in joint_names]
     model = pin.buildReducedModel(full, lock, pin.neutral(full))
-    if model.nq != len(joint_names) or model.nv != model.nq:
-        raise SystemExit(f"Pinocchio: {model.nq} coordinates for {len(joint_names)} joints "
-                         "(a continuous joint?): not supported here")
-    index = np.array([model.joints[model.getJointId(n)].idx_q for n in joint_names])
-    return PinArm(model, model.createData(), model.getFrameId(end_link), index)
+    joints = [model.joints[model.getJointId(n)] for n in joint_names]
+    if model.njoints - 1 != len(joint_names) or any(j.nq not in (1, 2) for j in joints):
+        raise SystemExit(f"Pinocchio: joints {list(model.names)[1:]} for robkinet's {joint_names}")
+    index = np.array([j.idx_q for j in joints])
+    turn = np.array([j.nq == 2 for j in joints])  # continuous: (cos, sin)
+    return PinArm(model, model.createData(), model.getFrameId(end_link), index, turn)
+
+
+def equivalent_inside(scn, q: torch.Tensor) -> torch.Tensor:
+    """Each revolute joint whose range spans a full turn (a continuous joint is robkinet's
+    [-pi, pi]) and whose value lies outside it, turned by whole turns into it: the same
+    configuration, as robkinet's check reads it (other values unchanged)."""
+    lo, hi = scn.robot.limits_like(q)
+    turn = torch.tensor(scn.robot.revolute) & ((hi - lo) >= 2 * math.pi - 1e-9)
+    wrapped = lo + torch.remainder(q - lo, 2 * math.pi)
+    return torch.where(turn & ((q < lo) | (q > hi)), wrapped, q)
 
 
 def pk_chain(path: Path, end_link: str):
@@ -191,9 +226,7 @@ def pin_fk(arm: PinArm):
     def fk(q):
         out = []
         for x in q.numpy():
-            qp = np.empty(arm.model.nq)
-            qp[arm.index] = x
-            pin.framesForwardKinematics(arm.model, arm.data, qp)
+            pin.framesForwardKinematics(arm.model, arm.data, arm.to_pin(x))
             out.append(arm.data.oMf[arm.frame].homogeneous.copy())
         return torch.from_numpy(np.stack(out))
 
@@ -236,22 +269,30 @@ def clik(arm: PinArm, rng: np.random.Generator, iterations: int, starts: int, ep
     damp = damping * np.eye(6)
     local = threading.local()  # Pinocchio's Data is per thread
 
+    bounded = np.ones(model.nq, dtype=bool)  # continuous joints' (cos, sin) are not clipped
+    bounded[arm.index[arm.turn]] = bounded[arm.index[arm.turn] + 1] = False
+    lo, hi = np.where(bounded, lo, -np.inf), np.where(bounded, hi, np.inf)
+    free = ~arm.turn
+
     def solve(T: np.ndarray) -> np.ndarray:
         data = getattr(local, "data", None)
         if data is None:
             data = local.data = model.createData()
         goal = pin.SE3(T)
         for _ in range(starts):
-            q = lo + (hi - lo) * rng.random(model.nq)
+            x = rng.random(len(arm.index))
+            x[arm.turn] = -np.pi + 2 * np.pi * x[arm.turn]
+            x[free] = lo[arm.index[free]] + (hi - lo)[arm.index[free]] * x[free]
+            q = arm.to_pin(x)
             for _ in range(iterations):
                 pin.computeJointJacobians(model, data, q)  # FK included
                 gap = pin.updateFramePlacement(model, data, fid).actInv(goal)
                 err = pin.log6(gap).vector
                 if err @ err < eps * eps:
-                    return q[arm.index]
+                    return arm.from_pin(q)
                 J = pin.Jlog6(gap.inverse()) @ pin.getFrameJacobian(model, data, fid, pin.LOCAL)
                 q = np.clip(pin.integrate(model, q, J.T @ np.linalg.solve(J @ J.T + damp, err)), lo, hi)
-        return q[arm.index]
+        return arm.from_pin(q)
 
     return solve
 
@@ -305,7 +346,7 @@ def measure(name: str, solve: Solve, scn, T: torch.Tensor, batch: int, threads: 
         t0 = time.perf_counter()
         q = torch.cat([solve(c, threads) for c in chunks])
         times.append(time.perf_counter() - t0)
-        ok.append(scn.check(q.double(), T.double()).ok)
+        ok.append(scn.check(equivalent_inside(scn, q.double()), T.double()).ok)
     n = len(T)
     success = float(torch.cat(ok).double().mean())
     median = statistics.median(times)
@@ -341,7 +382,9 @@ def header(args, arm: Arm, scn, fk_err: dict[str, float], n: int) -> list[str]:
         "configurations within the limits); batches " + ", ".join(map(str, args.batches))
         + "; torch threads " + ", ".join(map(str, args.threads)),
         "- success: `scn.check(q.double(), T.double()).ok` for every solver: 1 mm, 1 deg, joint "
-        f"limits (float64); FK agreement with robkinet before timing (max abs): {fk}",
+        "limits (float64), after a full-turn joint's value outside its range is turned by whole "
+        "turns into it (the same configuration; a continuous joint is robkinet's [-pi, pi]); FK "
+        f"agreement with robkinet before timing (max abs): {fk}",
         f"- robkinet: shipped sampler {arm.pretrained!r}, raw `sample(T)` and `sample(T, refine=True)`"
         if arm.pretrained else "- robkinet: no shipped sampler for this arm (anchors only)",
         f"- rtb ik_LM: {LM}; ik_NR: {NR} (C++, one call per target, restarts by Eigen's Random)",
