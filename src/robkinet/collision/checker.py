@@ -459,6 +459,7 @@ class CollisionChecker:
         worst = [""] * n
         table = np.full((n, P), math.nan) if all_pairs else None
         results = gdata.collisionResults
+        bound = self._lower_bounds(Q) if distances and not all_pairs else None
         for r, row in enumerate(Q):
             # stop at the first colliding pair: only whether there is one is used
             collided = pin.computeCollisions(model, data, geom, gdata, row, True)
@@ -469,7 +470,7 @@ class CollisionChecker:
                 if P:
                     mind[r], worst[r] = gdata.distanceResults[k].min_distance, self.pair_names[k]
             elif distances and P:  # the closest pair only, behind the broad phase
-                mind[r], k = self._closest_pair()
+                mind[r], k = self._closest_pair(bound[r])
                 worst[r] = self.pair_names[k]
             elif collided:  # stopped at the first colliding pair: find it
                 worst[r] = next(self.pair_names[p] for p in range(P) if results[p].isCollision())
@@ -479,55 +480,64 @@ class CollisionChecker:
 
     def _bounds(self) -> dict[str, np.ndarray]:
         """The broad phase's constants (made once): each geometry's bounding sphere (centre in
-        its joint's frame, radius: coal's local AABB's), each obstacle's world AABB, and the
-        pairs' geometry indices."""
+        its joint's frame, homogeneous; radius: coal's local AABB's), and per pair the indices
+        and radii it needs — a pair whose second body is fixed in the world (an obstacle) is
+        bounded by that body's world AABB instead (``box:*``), any other by both spheres
+        (``spheres:*``); ``order`` puts the pairs back in the checker's order."""
         if self._bounding is None:
-            geom = self.geometry_model
-            objs = geom.geometryObjects
+            objs = self.geometry_model.geometryObjects
             centre, radius, lo, hi = [], [], [], []
             for go in objs:
                 go.geometry.computeLocalAABB()
-                centre.append(go.placement.act(np.asarray(go.geometry.aabb_center)))
+                centre.append([*go.placement.act(np.asarray(go.geometry.aabb_center)), 1.0])
                 radius.append(float(go.geometry.aabb_radius))
-                # fixed geometries (obstacles): their AABB in the world, from the local box's corners
+                # a body fixed in the world: its AABB there, from the local box's corners
                 box = go.geometry.aabb_local
                 corners = np.array([[(box.max_ if k >> i & 1 else box.min_)[i] for i in range(3)]
                                     for k in range(8)])
                 world = corners @ go.placement.rotation.T + go.placement.translation
                 lo.append(world.min(0))
                 hi.append(world.max(0))
-            pairs = np.array([[p.first, p.second] for p in geom.collisionPairs], dtype=np.int64
-                             ).reshape(-1, 2)
-            self._bounding = {"centre": np.array(centre).reshape(-1, 3), "radius": np.array(radius),
-                              "joint": np.array([go.parentJoint for go in objs], dtype=np.int64),
-                              "lo": np.array(lo).reshape(-1, 3), "hi": np.array(hi).reshape(-1, 3),
-                              "pairs": pairs}
+            joint = np.array([go.parentJoint for go in objs], dtype=np.int64)
+            radius, lo, hi = np.array(radius), np.array(lo).reshape(-1, 3), np.array(hi).reshape(-1, 3)
+            pairs = np.array([[p.first, p.second] for p in self.geometry_model.collisionPairs],
+                             dtype=np.int64).reshape(-1, 2)
+            fixed = joint[pairs[:, 1]] == 0
+            a_box, o_box = pairs[fixed, 0], pairs[fixed, 1]
+            a_sph, o_sph = pairs[~fixed, 0], pairs[~fixed, 1]
+            self._bounding = {
+                "centre": np.array(centre).reshape(-1, 4), "joint": joint,
+                "box:a": a_box, "box:lo": lo[o_box], "box:hi": hi[o_box], "box:r": radius[a_box],
+                "spheres:a": a_sph, "spheres:o": o_sph, "spheres:r": radius[a_sph] + radius[o_sph],
+                "order": np.argsort(np.concatenate([np.nonzero(fixed)[0], np.nonzero(~fixed)[0]]))}
         return self._bounding
 
-    def _lower_bounds(self) -> np.ndarray:
-        """After forward kinematics (``self.data``): ``(pairs,)`` a lower bound on each pair's
-        signed distance — that of the first body's bounding sphere to the second's (a robot
-        body) or to its world AABB (a body fixed in the world). Signed distance only grows when
-        a set shrinks (a penetration depth too), so the bound holds whether the pair is apart or
-        not."""
-        b, data = self._bounds(), self.data
-        R = np.array([data.oMi[j].rotation for j in range(self.model.njoints)])
-        t = np.array([data.oMi[j].translation for j in range(self.model.njoints)])
-        j = b["joint"]
-        c = (R[j] @ b["centre"][..., None])[..., 0] + t[j]  # bounding-sphere centres, world
-        a, o = b["pairs"][:, 0], b["pairs"][:, 1]
-        out = np.maximum(b["lo"][o] - c[a], c[a] - b["hi"][o])  # the box's SDF at the centre
-        box = np.linalg.norm(np.maximum(out, 0.0), axis=1) + np.minimum(out.max(1), 0.0)
-        spheres = np.linalg.norm(c[a] - c[o], axis=1) - b["radius"][o]
-        return np.where(j[o] == 0, box, spheres) - b["radius"][a]
+    def _lower_bounds(self, Q: np.ndarray) -> np.ndarray:
+        """Pinocchio configurations ``Q (n, nq)`` → ``(n, pairs)``: a lower bound on each
+        pair's signed distance — that of the first body's bounding sphere to the second's (a
+        robot body) or to its world AABB (a body fixed in the world). Signed distance only
+        grows when a set shrinks (a penetration depth too), so the bound holds whether the pair
+        is apart or not. One forward kinematics a row, then every row at once."""
+        pin, b = _pin(), self._bounds()
+        M = np.empty((len(Q), self.model.njoints, 4, 4))
+        for r, row in enumerate(Q):
+            pin.forwardKinematics(self.model, self.data, row)
+            M[r] = [m.homogeneous for m in self.data.oMi]
+        c = np.einsum("ngij,gj->ngi", M[:, b["joint"], :3], b["centre"])  # sphere centres, world
+        ca = c[:, b["box:a"]]
+        out = np.maximum(b["box:lo"] - ca, ca - b["box:hi"])  # the box's SDF at the centre
+        box = (np.sqrt((np.maximum(out, 0.0) ** 2).sum(-1)) + np.minimum(out.max(-1), 0.0)
+               - b["box:r"])
+        d = c[:, b["spheres:a"]] - c[:, b["spheres:o"]]
+        spheres = np.sqrt((d * d).sum(-1)) - b["spheres:r"]
+        return np.concatenate([box, spheres], 1)[:, b["order"]]
 
-    def _closest_pair(self) -> tuple[float, int]:
-        """After forward kinematics and the geometry placements: ``(signed distance, pair)`` of
-        the closest pair, exactly as ``pin.computeDistances`` finds it, computing the pairs in
-        the order of their lower bounds until the next bound is no closer (``(inf, -1)``
-        without pairs)."""
+    def _closest_pair(self, bound: np.ndarray) -> tuple[float, int]:
+        """After the geometry placements of a row whose pairs' lower bounds are ``bound
+        (pairs,)``: ``(signed distance, pair)`` of the closest pair, exactly as
+        ``pin.computeDistances`` finds it, computing the pairs in the order of their bounds
+        until the next bound is no closer (``(inf, -1)`` without pairs)."""
         pin, geom, gdata = _pin(), self.geometry_model, self.geometry_data
-        bound = self._lower_bounds()
         best, k = math.inf, -1
         for p in np.argsort(bound, kind="stable"):
             if bound[p] >= best:
@@ -561,13 +571,14 @@ class CollisionChecker:
         joint_of = self._bounds()["joint"]
         cost, grad = np.zeros(len(Q)), np.zeros((len(Q), self.dof))
         frame = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        bound = self._lower_bounds(Q)
         for r, row in enumerate(Q):
             if gradient:
                 pin.computeJointJacobians(model, data, row)  # and the forward kinematics
             else:
                 pin.forwardKinematics(model, data, row)
             pin.updateGeometryPlacements(model, data, geom, gdata)
-            near = [(p, res) for p in np.nonzero(self._lower_bounds() < margin)[0]
+            near = [(p, res) for p in np.nonzero(bound[r] < margin)[0]
                     if (res := pin.computeDistance(geom, gdata, int(p))).min_distance < margin]
             cost[r] = sum(margin - res.min_distance for _, res in near)
             if not near or not gradient:
