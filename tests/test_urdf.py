@@ -260,8 +260,12 @@ def test_angular_outputs_are_a_config_switch_and_old_runs_keep_theirs():
     assert rk.TrainConfig.from_dict(saved).angular is True  # a user's partial config: the default
 
 
+#: the tiny runs' flags, as config fields
+_TINY = {"n_train": 64, "n_eval": 16, "hidden": (8,)}
+
+
 def _trained_config(tmp_path, *argv):
-    """The config a tiny `robkinet train` run saved (1 epoch of 64 targets unless argv says)."""
+    """The config a tiny `robkinet train` run saved (:data:`_TINY`, 1 epoch)."""
     run = tmp_path / "run"
     assert main(["train", *argv, "--n-train", "64", "--n-eval", "16", "--hidden", "8",
                  "--out", str(run), "--overwrite", "--no-progress"]) == 0
@@ -276,11 +280,11 @@ def test_cli_trains_a_urdf_robot_with_the_urdf_recipe_where_no_flag_sets_a_field
     assert {k: getattr(rk.TrainConfig(), k) for k in recipe} != recipe  # it changes something
     got = _trained_config(tmp_path, *urdf, "--epochs", "1")
     assert {k: getattr(got, k) for k in recipe} == {**recipe, "epochs": 1}
-    assert (got.n_train, got.hidden) == (64, (8,))
     # every flag wins over the recipe, a value equal to TrainConfig's default included
     got = _trained_config(tmp_path, *urdf, "--epochs", "1", "--heads", "1", "--batch-size", "32",
-                          "--lr", "0.003", "--no-redraw-targets", "--grad-pca", "2")
-    assert (got.heads, got.batch_size, got.lr, got.redraw_targets, got.grad_pca) == (1, 32, 3e-3, False, 2)
+                          "--lr", "0.003", "--no-redraw-targets", "--grad-pca", "2", "--bound", "clamp")
+    assert ((got.heads, got.batch_size, got.lr, got.redraw_targets, got.grad_pca, got.bound)
+            == (1, 32, 3e-3, False, 2, "clamp"))
     # so does a field a partial --config sets; a run's complete config.json sets every field
     partial = tmp_path / "partial.json"
     partial.write_text('{"heads": 2, "epochs": 1}')
@@ -289,10 +293,10 @@ def test_cli_trains_a_urdf_robot_with_the_urdf_recipe_where_no_flag_sets_a_field
     saved = tmp_path / "saved.json"
     saved.write_text(json.dumps({"config": rk.TrainConfig(epochs=1, heads=3).to_dict()}))
     got = _trained_config(tmp_path, *urdf, "--config", str(saved))
-    assert (got.heads, got.batch_size, got.lr, got.redraw_targets) == (3, 256, 3e-3, False)
+    assert got == rk.TrainConfig(epochs=1, heads=3, scenario=got.scenario, **_TINY)
     # a named scenario keeps TrainConfig's defaults
     got = _trained_config(tmp_path, "--scenario", "planar2", "--epochs", "1")
-    assert got == rk.TrainConfig(epochs=1, n_train=64, n_eval=16, hidden=(8,))
+    assert got == rk.TrainConfig(epochs=1, **_TINY)
 
 
 def test_train_help_gives_the_urdf_recipe_beside_each_default(capsys):

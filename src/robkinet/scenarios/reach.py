@@ -41,12 +41,15 @@ COLLISION_MARGIN = 0.01
 _HOME_CANDIDATES = 4096
 #: the training recipe of a URDF robot (``"urdf:..."`` scenarios; ``robkinet train --urdf``
 #: uses it for every field not set by a flag or ``--config``): 8 winner-takes-all heads, new
-#: targets every epoch, small batches at a lower rate. The shipped arm-suite samplers were
-#: trained with it; 150 epochs keep a 6-8-DOF arm within 15 min on one CPU thread (the README's
-#: suite table has the measured times). The ``TrainConfig`` defaults (60 epochs, 1 head) leave
-#: the UR5 and the Panda far from 1 mm.
+#: targets every epoch, small batches at a lower rate (the shipped Panda's and UR5's settings),
+#: and ``sin``-bounded joints: with the straight-through clamp, a redundant joint the loss keeps
+#: pushing past a limit winds up without bound (TIAGo's lift: raw outputs ~3e7 by epoch 26 and
+#: the run diverged, at lr 1e-3 and at 5e-4); ``sin`` stops at the limit. The shipped suite arms
+#: were trained with it; 150 epochs keep a 6-8-DOF arm within 15 min on one CPU thread (the
+#: README's suite table has the measured times). The ``TrainConfig`` defaults (60 epochs, 1 head)
+#: leave the UR5 and the Panda far from 1 mm.
 URDF_TRAIN_DEFAULTS = MappingProxyType({"epochs": 150, "heads": 8, "batch_size": 128, "lr": 1e-3,
-                                        "redraw_targets": True, "grad_pca": 0})
+                                        "bound": "sin", "redraw_targets": True, "grad_pca": 0})
 
 
 class ReachScenario(Scenario):
