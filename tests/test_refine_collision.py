@@ -102,3 +102,18 @@ def test_refine_rejects_a_bad_clearance(scn, bad):
     T = scn.robot.forward(torch.tensor([LABEL], dtype=torch.float64))
     with pytest.raises(InvalidInputError, match="clearance"):
         refine(scn, torch.tensor([START], dtype=torch.float64), T, clearance=bad)
+
+
+def test_collision_scenarios_get_more_rounds_of_restarts(monkeypatch):
+    """Held-out targets 132 and 190, asked one at a time: every head and the first 16 restarts
+    end colliding; the next round of restarts answers them."""
+    from robkinet.methods import base
+    from robkinet.scenarios import HELD_OUT_SEED
+
+    sampler = rk.pretrained("panda-shelf")
+    T = sampler.scenario.sample_targets(191, seed=HELD_OUT_SEED, dtype=torch.float64)[[132, 190]]
+    answers = [sampler.sample(T[i : i + 1], refine=True) for i in range(2)]
+    assert all(bool(ok[0]) and bool(sampler.scenario.check(q, T[i : i + 1]).ok[0])
+               for i, (q, ok) in enumerate(answers))
+    monkeypatch.setattr(base, "COLLISION_RESTART_ROUNDS", 1)
+    assert not any(bool(sampler.sample(T[i : i + 1], refine=True)[1][0]) for i in range(2))

@@ -13,7 +13,7 @@ from ..errors import InvalidInputError
 from ..scenarios import Scenario
 from ..validation import check_count, check_device, check_poses
 
-__all__ = ["Sampler", "RESTARTS", "RESTART_ITERATIONS", "RESTART_SEED"]
+__all__ = ["Sampler", "RESTARTS", "RESTART_ITERATIONS", "RESTART_SEED", "COLLISION_RESTART_ROUNDS"]
 
 #: ``sample(refine=True)``: targets still failing after every head was refined get this many
 #: refinements from uniformly random starts, all at once (a numerical IK's restarts, only for
@@ -24,6 +24,10 @@ RESTARTS = 16
 RESTART_ITERATIONS = 50
 #: seed of those random starts (fixed: the same call gives the same answers)
 RESTART_SEED = 7_777
+#: rounds of :data:`RESTARTS` restarts, each from new random starts, for a scenario with a
+#: collision checker (a restart that reaches the pose may collide: on panda-shelf 16 starts miss
+#: targets that another 16 answer)
+COLLISION_RESTART_ROUNDS = 3
 
 
 class Sampler(ABC):
@@ -234,22 +238,26 @@ class Sampler(ABC):
     def _refine_from_restarts(self, targets, configs, ok) -> None:
         """In place: targets whose answer still fails get :data:`RESTARTS` refinements from
         random starts (uniform in the output space, seeded by :data:`RESTART_SEED`) in one
-        batch; the first that passes is kept."""
-        idx = (~ok).nonzero().flatten()
-        if idx.numel() == 0:
-            return
-        g = torch.Generator().manual_seed(RESTART_SEED)
-        start = self.scenario.sample_configs(RESTARTS * len(idx), g, like=configs)
-        T = targets[idx].repeat(RESTARTS, 1, 1)  # restart r of target i at row r * m + i
-        q, passed = refinement.refine_answers(self.scenario, start, T,
-                                              torch.zeros(len(T), dtype=torch.bool, device=ok.device),
-                                              iterations=RESTART_ITERATIONS)
-        passed = passed.view(RESTARTS, len(idx))
-        first = passed.double().argmax(0)  # the first restart that passed (0 when none did)
-        found = passed.any(0)
-        best = q.view(RESTARTS, len(idx), -1)[first, torch.arange(len(idx))]
-        configs[idx[found]] = best[found]
-        ok[idx[found]] = True
+        batch; the first that passes is kept. A scenario with a collision checker gives the
+        targets still failing up to :data:`COLLISION_RESTART_ROUNDS` such rounds (round ``k``
+        seeded by ``RESTART_SEED + k``)."""
+        rounds = COLLISION_RESTART_ROUNDS if self.scenario.collision is not None else 1
+        for round_ in range(rounds):
+            idx = (~ok).nonzero().flatten()
+            if idx.numel() == 0:
+                return
+            g = torch.Generator().manual_seed(RESTART_SEED + round_)
+            start = self.scenario.sample_configs(RESTARTS * len(idx), g, like=configs)
+            T = targets[idx].repeat(RESTARTS, 1, 1)  # restart r of target i at row r * m + i
+            q, passed = refinement.refine_answers(self.scenario, start, T,
+                                                  torch.zeros(len(T), dtype=torch.bool, device=ok.device),
+                                                  iterations=RESTART_ITERATIONS)
+            passed = passed.view(RESTARTS, len(idx))
+            first = passed.double().argmax(0)  # the first restart that passed (0 when none did)
+            found = passed.any(0)
+            best = q.view(RESTARTS, len(idx), -1)[first, torch.arange(len(idx))]
+            configs[idx[found]] = best[found]
+            ok[idx[found]] = True
 
     def _refine_other_heads(self, targets, configs, ok) -> None:
         """In place: for targets whose refined answer fails, refine their other heads in rank
