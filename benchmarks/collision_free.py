@@ -8,7 +8,7 @@ on the raw answers (sphere-free but exact-colliding must be ~0: the spheres cont
 
     python benchmarks/collision_free.py --runs runs/shelf/with runs/shelf/without \\
         --targets 2000 --out results/benchmarks/collision_free.md
-    python benchmarks/collision_free.py --pretrained panda-shelf --targets 2000
+    python benchmarks/collision_free.py --pretrained panda-shelf --targets 2000 --seed 20260002
 """
 
 from __future__ import annotations
@@ -44,8 +44,8 @@ def _row(label: str, sampler, T: torch.Tensor) -> dict:
     return out
 
 
-def _markdown(rows: list[dict], n: int) -> str:
-    head = (f"{n} held-out targets (seed {HELD_OUT_SEED}); exact check = Pinocchio + coal, "
+def _markdown(rows: list[dict], n: int, seed: int) -> str:
+    head = (f"{n} held-out targets (seed {seed}); exact check = Pinocchio + coal, "
             "1 mm / 1 deg / limits / no collision\n\n"
             "| run | collision weight | collision-free raw | refined | all constraints raw | refined "
             "| mean mm raw | refined | us/target raw | refined | sphere-free & exact-colliding "
@@ -64,15 +64,16 @@ def main() -> None:
     p.add_argument("--pretrained", nargs="*", default=[], help="shipped samplers")
     p.add_argument("--targets", type=int, default=2000)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--seed", type=int, default=HELD_OUT_SEED, help="seed of the targets")
     p.add_argument("--out", help="also write the table here")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     samplers = [(r, rk.load_run(r)) for r in args.runs] + [(n, rk.pretrained(n)) for n in args.pretrained]
     if not samplers:
         p.error("give --runs or --pretrained")
-    T = samplers[0][1].scenario.sample_targets(args.targets, seed=HELD_OUT_SEED, dtype=torch.float64)
+    T = samplers[0][1].scenario.sample_targets(args.targets, seed=args.seed, dtype=torch.float64)
     rows = [_row(label, s, T) for label, s in samplers]
-    table = _markdown(rows, args.targets)
+    table = _markdown(rows, args.targets, args.seed)
     print(table, end="")
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
