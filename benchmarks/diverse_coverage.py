@@ -54,7 +54,7 @@ def main() -> None:
                          wta_share=args.wta_share)
     t0 = time.perf_counter()
     sampler = rk.make_sampler("robkinet")
-    hist = sampler.fit(scn, cfg, progress=False)
+    hist = rk.fit(sampler, scn, cfg, progress=False)
     train_s = time.perf_counter() - t0
     T = scn.sample_targets(args.targets, seed=HELD_OUT_SEED)
     c = planar2_coverage(sampler, T)

@@ -60,7 +60,7 @@ def main() -> None:
                              "--train-epochs N")
         spec = urdf_spec("example-robot-data:panda_description/urdf/panda.urdf", "panda_hand")
         cfg = rk.TrainConfig(scenario=spec, epochs=args.train_epochs, threads=args.threads)
-        rk.make_sampler("robkinet").fit(rk.scenario(spec), cfg, out_dir=run, progress=False)
+        rk.fit(rk.make_sampler("robkinet"), rk.scenario(spec), cfg, out_dir=run, progress=False)
     sampler = load_run(run)
     scn = sampler.scenario
     which = "model.ckpt" if (run / "model.ckpt").exists() else "last checkpoint (unfinished)"

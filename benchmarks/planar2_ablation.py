@@ -41,7 +41,7 @@ def main() -> None:
         cfg = rk.TrainConfig(epochs=args.epochs, seed=args.seed, **changes)
         s = rk.make_sampler("robkinet")
         t0 = time.perf_counter()
-        s.fit(scn, cfg, progress=False)
+        rk.fit(s, scn, cfg, progress=False)
         secs = time.perf_counter() - t0
         ev = rk.evaluate(s, scn.sample_targets(args.targets, seed=HELD_OUT_SEED))
         pe = ev["position_error_m"]

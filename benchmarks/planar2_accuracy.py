@@ -59,7 +59,7 @@ def main() -> None:
         cfg = recipe.replace(seed=seed)
         s = rk.make_sampler(cfg.method)
         # only the first epochs of the full schedule: the same learning rates as the recipe
-        hist = s.fit(scn, cfg, progress=False, stop_after=args.epochs)
+        hist = rk.fit(s, scn, cfg, progress=False, stop_after=args.epochs)
         sm = summarize(hist)
         rows.append(sm)
         print(f"  seed {seed}: epoch {sm['epochs_to_98_drp']}, {sm['steps_to_98_drp']} steps, "
