@@ -7,7 +7,10 @@ be justified in the commit that rewrites the file. History: written before the c
 refactor, which left them unchanged; rewritten when the check moved to float64 (ammr-dc ranks
 its two passing heads by float64 errors: 28 of the 48 answers are the other passing head) and
 answers were clamped into the limits rounded inward (panda: 4 answers moved by <= 2.4e-7 rad,
-and their refinements converged elsewhere); every ok flag stayed the same.
+and their refinements converged elsewhere); every ok flag stayed the same. planar2's entry was
+rewritten when the shipped planar2 became an 8-head network trained for coverage (``--heads 8
+--wta-share 0.7``): new weights, so new answers, and an ``alternatives`` digest; its ``sample``
+and ``refine`` ok flags are unchanged (all 48 pass), and every other sampler's entry is the same.
 """
 
 from __future__ import annotations

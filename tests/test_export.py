@@ -56,9 +56,13 @@ def test_onnx_and_torchscript_match_pytorch(name, sampler, tmp_path):
         got_ts = torch.jit.load(str(ts_path))(T)
     assert got_ts.shape == ref.shape
     assert float(_angle_aware_diff(got_ts, ref, scn.periodic).max()) <= 1e-5
-    # the export must answer configurations that actually solve targets (not just any numbers)
+    # the export must answer configurations that actually solve targets (not just any numbers):
+    # for a multi-head network (the shipped planar2 has 8), one of its heads' answers per target
     if name == "planar2":
-        assert scn.check(got_ts.double(), T.double()).accuracy >= 0.99
+        per_head = got_ts.reshape(len(T), -1, scn.out_dim).double()
+        ok = torch.stack([scn.check(per_head[:, k], T.double()).ok
+                          for k in range(per_head.shape[1])], 1)
+        assert float(ok.any(1).float().mean()) >= 0.99
 
 
 def test_export_help(capsys):
@@ -74,7 +78,8 @@ def test_cli_export(tmp_path, capsys):
     out_ts = tmp_path / "p2.pt"
     assert main(["export", str(pretrained_dir("planar2")), "--format", "torchscript",
                  "--out", str(out_ts)]) == 0
-    assert torch.jit.load(str(out_ts))(torch.eye(4).expand(3, 4, 4)).shape == (3, 2)
+    heads = rk.pretrained("planar2").heads  # every head's answer: (n, heads, out_dim)
+    assert torch.jit.load(str(out_ts))(torch.eye(4).expand(3, 4, 4)).shape == (3, heads, 2)
 
 
 def test_cli_export_errors_are_one_line(tmp_path, capsys):

@@ -12,7 +12,23 @@ def test_planar2_shipped_sampler_is_accurate():
     s = rk.pretrained("planar2")
     T = s.scenario.sample_targets(2000, seed=HELD_OUT_SEED)
     configs, ok = s.sample(T)
-    assert configs.shape == (2000, 2) and float(ok.float().mean()) >= 0.995
+    assert configs.shape == (2000, 2) and float(ok.float().mean()) >= 0.999
+
+
+def test_planar2_shipped_sampler_answers_both_elbows():
+    """8 heads trained for coverage: where both elbows reach the target within the limits,
+    ``sample_many(T, 8)`` holds a passing answer on each (elbow up: θ2 > 0, down: θ2 < 0)."""
+    s = rk.pretrained("planar2")
+    scn = s.scenario
+    T = scn.sample_targets(2000, seed=HELD_OUT_SEED)
+    elbows = scn.solutions(T.double())                                  # (n, 2, 2): up, down
+    both = scn.check(elbows[:, 0], T).ok & scn.check(elbows[:, 1], T).ok
+    both &= elbows[:, 0, 1] > 1e-3                                      # distinct (not stretched)
+    q, ok = s.sample_many(T, 8)
+    up, down = (ok & (q[..., 1] > 0)).any(1), (ok & (q[..., 1] < 0)).any(1)
+    assert s.heads == 8 and int(both.sum()) > 1900
+    assert float((up & down)[both].float().mean()) >= 0.99
+    assert torch.equal(q[:, 0], s.sample(T)[0])  # the single answer is the best alternative
 
 
 @pytest.mark.parametrize("name", PRETRAINED_NAMES)

@@ -73,7 +73,11 @@ def test_a_gizmo_move_is_answered_and_the_robot_follows(planar):
     rod = planar.robot.links[-1].handle
     tip = 2 * np.asarray(rod.position) - elbow
     assert np.allclose(tip, planar.scenario.robot.forward(q)[0, :3, 3].numpy(), atol=1e-6)
-    assert "ms" in planar.gui_latency.content and planar.max_alternatives == 0
+    assert "ms" in planar.gui_latency.content
+    # the shipped planar2 has 8 heads: every one is a labelled ghost, best first
+    assert planar.max_alternatives == planar.sampler.heads == 8 == len(answer.alternatives)
+    alts, ok8 = planar.sampler.sample_many(T, 8, refine=planar.refine)
+    assert [a.ok for a in answer.alternatives] == ok8[0].tolist()
 
 
 def test_a_random_target_moves_the_gizmo_there(planar):

@@ -60,8 +60,10 @@ def run_demo(out: Path, epochs: int | None = None, progress: bool = True) -> Pat
         f"| position error p50 / p90 / p99 / max | {1e3 * pe['p50']:.3f} / {1e3 * pe['p90']:.3f}"
         f" / {1e3 * pe['p99']:.3f} / {1e3 * pe['p100']:.3f} mm |",
         "",
-        "The shipped sampler (`rk.pretrained(\"planar2\")`) uses the same recipe trained longer;",
-        "`python benchmarks/planar2_accuracy.py` measures it.",
+        "The shipped sampler (`rk.pretrained(\"planar2\")`) uses the same recipe with 8 heads",
+        "trained for coverage (`--heads 8 --wta-share 0.7`, 300 epochs): `sample()` answers with",
+        "the best head, `sample_many(T, 8)` gives both elbows; `python benchmarks/planar2_accuracy.py`",
+        "and `python benchmarks/planar2_coverage.py --shipped` measure it.",
         "",
         "![DRP per epoch](drp.png)",
         "",
