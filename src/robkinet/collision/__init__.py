@@ -2,7 +2,9 @@
 :class:`Obstacle`\\ s, JSON in and out) and the exact checker of a URDF robot against itself and
 a scene (:class:`CollisionChecker`, Pinocchio + coal: ``pip install pin``), and the sphere model
 of a robot for a differentiable collision cost (:class:`SphereModel`, spheres fitted to the
-checker's geometries by :func:`fit_robot_spheres`; torch only once built).
+checker's geometries by :func:`fit_robot_spheres`; torch only once built). The AMMR's UR10e has
+no URDF: :class:`AmmrChecker` checks it by collision primitives (capsules on its DH chain, the
+mobile base as a box, packs as boxes: :func:`pack_obstacle`).
 
 Pinocchio and coal are imported only when a checker is built (coal also when spheres are fitted to
 a mesh or a capsule), so scenes and sphere models need nothing beyond robkinet.
@@ -19,6 +21,7 @@ from .spheres import (
     near_obstacles,
     surface_points,
 )
+from .ur10e import AmmrChecker, pack_obstacle
 
 __all__ = [
     "CollisionChecker",
@@ -36,4 +39,6 @@ __all__ = [
     "fit_spheres",
     "near_obstacles",
     "surface_points",
+    "AmmrChecker",
+    "pack_obstacle",
 ]

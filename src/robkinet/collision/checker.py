@@ -44,7 +44,7 @@ from ..validation import check_trailing
 from .scene import Obstacle, Scene
 
 __all__ = ["CollisionChecker", "CollisionResult", "LinkGeometry", "default_srdf", "obstacle_shape",
-           "GJK_TOLERANCE"]
+           "coal_module", "GJK_TOLERANCE"]
 
 #: coal's GJK and EPA tolerance (m) for every pair. Its default, 1e-6, leaves distances that
 #: depend on the call history at that level (each call warm-starts from the previous one's
@@ -60,7 +60,7 @@ def _pin():
     return pin
 
 
-def _coal():
+def coal_module():
     """coal (Pinocchio ≥ 3.4), else its older name hpp-fcl: the same shapes either way."""
     try:
         import coal
@@ -76,7 +76,7 @@ def _coal():
 def obstacle_shape(obstacle: Obstacle):
     """The coal shape of ``obstacle``, in its own frame: ``coal.Box`` takes full side lengths,
     ``coal.Capsule`` / ``coal.Cylinder`` a radius and the full length along z."""
-    coal = _coal()
+    coal = coal_module()
     if obstacle.type == "box":
         return coal.Box(*obstacle.size)
     if obstacle.type == "sphere":
@@ -311,7 +311,7 @@ class CollisionChecker:
 
     def _robot_geometries(self) -> dict[str, tuple[LinkGeometry, ...]]:
         """Describe (and, with ``convex``, replace by hulls) the robot's collision geometries."""
-        coal, model, out = _coal(), self.model, {}
+        coal, model, out = coal_module(), self.model, {}
         for go in self.geometry_model.geometryObjects:
             frame = model.frames[go.parentFrame]
             # go.placement is in its joint's frame; the link's frame sits at frame.placement there

@@ -1,0 +1,230 @@
+"""Collision primitives of the UR10e, and the exact check of the AMMR (a UR10e on a planar mobile
+base) against itself and a scene, with coal.
+
+The UR10e has no URDF in example-robot-data, so its links are modelled by primitives:
+
+* **Kinematics**: Universal Robots' published DH parameters of the UR10e (:data:`robkinet.robots.UR10E_DH`:
+  d1 = 0.1807, a2 = −0.6127, a3 = −0.57155, d4 = 0.17415, d5 = 0.11985, d6 = 0.11655 m), written as
+  the chain of link bodies of :data:`BODIES` (each a fixed offset, then the joint's turn about its
+  axis): the shoulder offsets 0.176 m to the side, the elbow back by 0.137 m and the wrist by 0.13515 m
+  (0.176 − 0.137 + 0.13515 = d4). On the AMMR its flange pose is ``ammr9``'s forward
+  kinematics' to ~1e-14 (tested to 1e-12), with the same joint zeros and signs.
+* **Geometry** (:data:`PRIMITIVES`): the collision capsules and the tool-flange cylinder of MuJoCo
+  Menagerie's UR10e model (``universal_robots_ur10e/ur10e.xml`` in google-deepmind/mujoco_menagerie,
+  BSD-3-Clause): the shoulder's and upper arm's joint housings r = 78 mm, the upper-arm tube
+  r = 60 mm, the elbow housing 58 mm, the forearm tube 43 mm, the wrists 50 and 46 mm, each in its
+  link's frame as there. That model's link lengths round the DH values (0.181, 0.613, 0.571,
+  0.12 m): its primitives keep their placement in their own link's frame, so they sit within
+  0.5 mm of where that model puts them. An envelope of the real links by a published model, not
+  the manufacturer's certified geometry.
+* **The AMMR**: the mobile base as a box (:data:`BASE_SIZE`, an assumed footprint: its
+  half-diagonal, 0.34 m, stays inside the workstation's 0.35 m keep-out margin, and it reaches from
+  the floor to the arm's mount at :data:`~robkinet.robots.AMMR_MOUNT_HEIGHT`), the arm's base
+  frame on it as in :data:`robkinet.robots` (``ammr9``), turned by π about z as the model's base.
+
+Pairs (:attr:`AmmrChecker.pair_names`): every two links that are not one joint apart (the
+mobile base and the shoulder count as adjacent: the arm's base housing joins them), then every
+link against every obstacle of the :class:`~.scene.Scene`, whose poses are in the **world** frame
+(the base moves): e.g. the battery packs as boxes (:func:`pack_obstacle`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from ..errors import InvalidInputError
+from ..kinematics import exp_so3, make_transform
+from ..robots import AMMR_MOUNT_HEIGHT
+from ..validation import check_trailing
+from .checker import GJK_TOLERANCE, CollisionResult, coal_module, obstacle_shape
+from .scene import Obstacle, Scene
+
+__all__ = ["AmmrChecker", "BODIES", "PRIMITIVES", "BASE_SIZE", "pack_obstacle"]
+
+#: the UR10e's link bodies, base to wrist 3: (name, offset from the previous body (m), its
+#: rotation as a quaternion (w, x, y, z), the joint's axis in the body) — the DH lengths
+BODIES = (
+    ("shoulder_link", (0.0, 0.0, 0.1807), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 1.0)),
+    ("upper_arm_link", (0.0, 0.176, 0.0), (1.0, 0.0, 1.0, 0.0), (0.0, 1.0, 0.0)),
+    ("forearm_link", (0.0, -0.137, 0.6127), (1.0, 0.0, 0.0, 0.0), (0.0, 1.0, 0.0)),
+    ("wrist_1_link", (0.0, 0.0, 0.57155), (1.0, 0.0, 1.0, 0.0), (0.0, 1.0, 0.0)),
+    ("wrist_2_link", (0.0, 0.13515, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 1.0)),
+    ("wrist_3_link", (0.0, 0.0, 0.11985), (1.0, 0.0, 0.0, 0.0), (0.0, 1.0, 0.0)),
+)
+#: the flange (DH frame 6) on wrist 3: d6 along its y, turned so that its z is the tool axis
+FLANGE = ((0.0, 0.11655, 0.0), (-1.0, 1.0, 0.0, 0.0))
+#: the arm's base frame in the DH base frame: turned by π about z
+ARM_BASE = (0.0, 0.0, 0.0, -1.0)
+#: collision primitives: (link, "capsule" | "cylinder", radius, length along the local z (m; a
+#: capsule's between its caps' centres), position in the link, quaternion (w, x, y, z))
+PRIMITIVES = (
+    ("shoulder_link", "capsule", 0.078, 0.10, (0.0, 0.0, -0.02), (1.0, 0.0, 0.0, 0.0)),
+    ("upper_arm_link", "capsule", 0.078, 0.16, (0.0, -0.05, 0.0), (1.0, 1.0, 0.0, 0.0)),
+    ("upper_arm_link", "capsule", 0.06, 0.60, (0.0, 0.0, 0.3), (1.0, 0.0, 0.0, 0.0)),
+    ("forearm_link", "capsule", 0.058, 0.13, (0.0, 0.08, 0.0), (1.0, 1.0, 0.0, 0.0)),
+    ("forearm_link", "capsule", 0.043, 0.56, (0.0, 0.0, 0.29), (1.0, 0.0, 0.0, 0.0)),
+    ("wrist_1_link", "capsule", 0.05, 0.14, (0.0, 0.06, 0.0), (1.0, 1.0, 0.0, 0.0)),
+    ("wrist_2_link", "capsule", 0.046, 0.13, (0.0, 0.0, 0.05), (1.0, 0.0, 0.0, 0.0)),
+    ("wrist_2_link", "capsule", 0.046, 0.086, (0.0, 0.028, 0.12), (1.0, 1.0, 0.0, 0.0)),
+    ("wrist_3_link", "cylinder", 0.046, 0.04, (0.0, 0.097, 0.0), (1.0, 1.0, 0.0, 0.0)),
+)
+#: the mobile base's box (length along its x, width along y, height), m; its bottom on the floor
+BASE_SIZE = (0.50, 0.45, AMMR_MOUNT_HEIGHT)
+#: the links in order: the mobile base, then the arm's
+LINKS = ("mobile_base", *(b[0] for b in BODIES))
+
+
+def _rotation(quaternion) -> torch.Tensor:
+    """A (not necessarily unit) quaternion (w, x, y, z) → ``(3, 3)`` float64."""
+    w, x, y, z = (float(v) for v in quaternion)
+    s = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / s, x / s, y / s, z / s
+    return torch.tensor([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                         [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                         [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]],
+                        dtype=torch.float64)
+
+
+def _pose(position, quaternion=(1.0, 0.0, 0.0, 0.0)) -> torch.Tensor:
+    return make_transform(_rotation(quaternion), torch.tensor(position, dtype=torch.float64))
+
+
+def pack_obstacle(size, center=(0.0, 0.0), height: float = 0.7) -> Obstacle:
+    """A battery pack as a box standing on the floor: footprint ``size`` (length along x, width
+    along y) centred at ``center`` (x, y), top at ``height`` (m), in the world frame."""
+    if len(size) != 2 or len(center) != 2:
+        raise InvalidInputError(f"pack: expected size (sx, sy) and center (x, y), got {size}, {center}")
+    if not (isinstance(height, int | float) and math.isfinite(height) and height > 0):
+        raise InvalidInputError(f"pack height: expected a finite number > 0 (m), got {height!r}")
+    T = torch.eye(4, dtype=torch.float64)
+    T[:3, 3] = torch.tensor([float(center[0]), float(center[1]), height / 2], dtype=torch.float64)
+    return Obstacle.box([float(size[0]), float(size[1]), float(height)], T.tolist())
+
+
+class AmmrChecker:
+    """Exact self- and scene-collision checks of the AMMR by its primitives (module docstring):
+    ``q (n, 9)`` = (ψ, x, y, q1..q6), robkinet's ``ammr9`` order → :class:`~.checker.CollisionResult`.
+
+    Args:
+        scene: obstacles in the world frame (e.g. :func:`pack_obstacle`), or ``None``.
+        base_size: the mobile base's box (m), default :data:`BASE_SIZE`.
+        mount_height: the arm's base above the floor (m), default ``AMMR_MOUNT_HEIGHT``.
+    """
+
+    dof = 9
+
+    def __init__(self, scene: Scene | None = None, base_size=BASE_SIZE,
+                 mount_height: float = AMMR_MOUNT_HEIGHT):
+        coal = coal_module()
+        scene = Scene() if scene is None else scene
+        if not isinstance(scene, Scene):
+            raise InvalidInputError(f"scene: expected a Scene or None, got {type(scene).__name__}")
+        size = [float(v) for v in base_size]
+        if len(size) != 3 or not all(math.isfinite(v) and v > 0 for v in size):
+            raise InvalidInputError(f"base_size: expected 3 finite sizes > 0 (m), got {base_size!r}")
+        if not (isinstance(mount_height, int | float) and math.isfinite(mount_height) and mount_height > 0):
+            raise InvalidInputError(f"mount_height: expected a finite number > 0 (m), got {mount_height!r}")
+        self.scene, self.base_size, self.mount_height = scene, tuple(size), float(mount_height)
+        self._coal = coal
+        # (link index, coal shape, pose in the link): the base box, its bottom on the floor
+        self.geometries = [(0, coal.Box(*size), _pose((0.0, 0.0, size[2] / 2)))]
+        for link, kind, radius, length, position, quaternion in PRIMITIVES:
+            shape = (coal.Capsule if kind == "capsule" else coal.Cylinder)(radius, length)
+            self.geometries.append((LINKS.index(link), shape, _pose(position, quaternion)))
+        self._obstacles = [(obstacle_shape(o), o.matrix()) for o in scene]
+        pairs, names = [], []
+        for a in range(len(self.geometries)):
+            for b in range(a + 1, len(self.geometries)):
+                la, lb = self.geometries[a][0], self.geometries[b][0]
+                if abs(la - lb) > 1:  # not the same link, not one joint apart
+                    pairs.append((a, b, None))
+                    names.append(f"{LINKS[la]} / {LINKS[lb]}")
+        #: self-collision pairs first, then robot–obstacle pairs
+        self.n_self_pairs = len(pairs)
+        labels = scene.labels()
+        for a in range(len(self.geometries)):
+            for k in range(len(scene)):
+                pairs.append((a, None, k))
+                names.append(f"{LINKS[self.geometries[a][0]]} / {labels[k]}")
+        self._pairs = pairs
+        #: the checked pairs' names, ``"A / B"``
+        self.pair_names = tuple(names)
+        self._T_mount_arm = _pose((0.0, 0.0, 0.0), ARM_BASE)
+        self._bodies = [(_pose(p, r), torch.tensor(axis, dtype=torch.float64)) for _, p, r, axis in BODIES]
+
+    # -- kinematics -------------------------------------------------------------------------
+    def link_poses(self, q) -> torch.Tensor:
+        """``q (n, 9)`` → ``(n, 7, 4, 4)`` float64 world poses of :data:`LINKS` (the mobile base's
+        frame: its origin on the floor)."""
+        q = self._validated(q)
+        n = len(q)
+        zero = torch.zeros(n, dtype=torch.float64)
+        base = make_transform(exp_so3(torch.stack([zero, zero, q[:, 0]], -1)),
+                              torch.stack([q[:, 1], q[:, 2], zero], -1))
+        mount = torch.eye(4, dtype=torch.float64)
+        mount[2, 3] = self.mount_height
+        T = base @ mount @ self._T_mount_arm
+        out = [base]
+        for k, (offset, axis) in enumerate(self._bodies):
+            turn = make_transform(exp_so3(q[:, 3 + k, None] * axis), torch.zeros(n, 3, dtype=torch.float64))
+            T = T @ offset @ turn
+            out.append(T)
+        return torch.stack(out, 1)
+
+    def flange_pose(self, q) -> torch.Tensor:
+        """``q (n, 9)`` → ``(n, 4, 4)``: the flange (DH frame 6) in the world, as ``ammr9``'s
+        forward kinematics gives it."""
+        return self.link_poses(q)[:, -1] @ _pose(*FLANGE)
+
+    def _validated(self, q) -> torch.Tensor:
+        q = check_trailing(q, "q", (self.dof,))
+        if q.dim() != 2:
+            raise InvalidInputError(f"q: expected shape (n, {self.dof}), got {tuple(q.shape)}")
+        return q.detach().to(device="cpu", dtype=torch.float64)
+
+    # -- the check ------------------------------------------------------------------------------
+    def check(self, q, distances: bool = True, all_pairs: bool = False) -> CollisionResult:
+        """Check ``q (n, 9)`` for collisions (coal's collision test on every pair) and, with
+        ``distances`` (default), the closest pair's signed distance; ``all_pairs`` also returns
+        every pair's. Joint limits and the keep-out zone are not checked."""
+        coal = self._coal
+        links = self.link_poses(q).numpy()
+        n, P = len(links), len(self.pair_names)
+        free = np.ones(n, dtype=bool)
+        mind = np.full(n, math.inf if distances or all_pairs else math.nan)
+        worst = [""] * n
+        table = np.full((n, P), math.nan) if all_pairs else None
+        creq, dreq = coal.CollisionRequest(), coal.DistanceRequest()
+        for request in (creq, dreq):
+            request.gjk_tolerance = request.epa_tolerance = GJK_TOLERANCE
+        obstacles = [(shape, coal.Transform3s(T[:3, :3].numpy(), T[:3, 3].numpy()))
+                     for shape, T in self._obstacles]
+        for r in range(n):
+            placed = []
+            for link, shape, local in self.geometries:
+                W = links[r, link] @ local.numpy()
+                placed.append((shape, coal.Transform3s(W[:3, :3], W[:3, 3])))
+            for p, (a, b, k) in enumerate(self._pairs):
+                first, second = placed[a], placed[b] if k is None else obstacles[k]
+                hit = coal.collide(*first, *second, creq, coal.CollisionResult()) > 0
+                if hit and free[r]:
+                    free[r] = False
+                    worst[r] = self.pair_names[p]
+                if distances or all_pairs:
+                    d = coal.distance(*first, *second, dreq, coal.DistanceResult())
+                    if all_pairs:
+                        table[r, p] = d
+                    if d < mind[r]:
+                        mind[r] = d
+                        worst[r] = self.pair_names[p]
+        mind_t = torch.from_numpy(mind)
+        return CollisionResult(torch.from_numpy(free), mind_t, worst, (-mind_t).clamp(min=0.0),
+                               None if table is None else torch.from_numpy(table), self.pair_names)
+
+    def __repr__(self) -> str:
+        return (f"AmmrChecker({len(self.geometries)} primitives, {len(self.scene)} obstacles, "
+                f"{self.n_self_pairs} self pairs + {len(self.pair_names) - self.n_self_pairs} "
+                "obstacle pairs)")
