@@ -595,9 +595,12 @@ class CollisionChecker:
                     if j not in jacobians:
                         jacobians[j] = pin.getJointJacobian(model, data, j, frame)
                     J = jacobians[j]
-                    lever = np.asarray(point) - data.oMi[j].translation
-                    # the cost's gradient is −∂d/∂q: +nᵀ J(p₁) − nᵀ J(p₂)
-                    g += sign * (n @ J[:3] + np.cross(lever, n) @ J[3:])
+                    lx, ly, lz = np.asarray(point) - data.oMi[j].translation
+                    # the cost's gradient is −∂d/∂q: +nᵀ J(p₁) − nᵀ J(p₂), with
+                    # nᵀ J(p) = nᵀ J_v + (lever × n)ᵀ J_ω (the cross product written out: np.cross
+                    # costs ~15 us a call on 3-vectors)
+                    turn = np.array([ly * n[2] - lz * n[1], lz * n[0] - lx * n[2], lx * n[1] - ly * n[0]])
+                    g += sign * (n @ J[:3] + turn @ J[3:])
             grad[r] = g[self._velocity_columns]
         return torch.from_numpy(cost), torch.from_numpy(grad) if gradient else None
 
