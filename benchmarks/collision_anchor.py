@@ -18,7 +18,8 @@ Solvers, on the same held-out targets (``panda-shelf``'s, seed ``HELD_OUT_SEED``
 Every answer is then judged by the same ``scn.check`` in float64 (untimed). Time per target =
 the solver's wall time over the block / targets (batch 1: also the median and p95 of the calls).
 "x ik_LM" = ik_LM's time per target / robkinet's, in the same block, on the same targets.
-The machine's load average is printed before and after (quiet: below 1 a core).
+The machine's load average is printed before and after (quiet: below 1 + a quarter of the
+cores, i.e. little beyond this run itself).
 
     OMP_NUM_THREADS=1 python benchmarks/collision_anchor.py --targets 1000 --batch1 200 \\
         --out results/benchmarks/collision_anchor.md
@@ -62,9 +63,10 @@ def ik_lm_rejecting(ets, scn, attempts: int):
 
 
 def _load() -> str:
+    """The load average, called quiet when little beyond this one-thread run (1.0) is running."""
     one, five, _ = os.getloadavg()
     cores = os.cpu_count() or 1
-    quiet = "quiet" if one < cores else "busy"
+    quiet = "quiet" if one < 1.0 + 0.25 * cores else "busy (other jobs share the cores)"
     return f"load average {one:.2f} (1 min) / {five:.2f} (5 min) on {cores} cores: {quiet}"
 
 
