@@ -57,7 +57,12 @@ def export_sampler(sampler, fmt: str, out: str | Path) -> Path:
     (``"onnx"`` or ``"torchscript"``); returns the path written."""
     if fmt not in FORMATS:
         raise InvalidInputError(f"unknown export format {fmt!r}; valid: {', '.join(FORMATS)}")
-    model = copy.deepcopy(TargetsToConfigs(sampler)).to("cpu").float().eval()
+    wrapper = TargetsToConfigs(sampler)
+    # a copy of the network (moving it to the CPU in float32 leaves the sampler's alone); the
+    # scenario is shared: it is read, never changed, and holds what need not copy (a URDF
+    # scenario's read-only training defaults, a collision checker's C++ models)
+    model = copy.deepcopy(wrapper, memo={id(wrapper.scenario): wrapper.scenario})
+    model = model.to("cpu").float().eval()
     example = _example(sampler)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
