@@ -37,6 +37,7 @@ shipped sampler gets the anchors' rows only.
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import statistics
@@ -135,7 +136,13 @@ def rtb_ets(path: Path, end_link: str):
 
     packages.update_package_cache({"example-robot-data": str(share_dir())})
     elinks, name, _ = URDF_file(path)
-    return rtb.Robot(elinks, name=name).ets(end=end_link)
+    ets = rtb.Robot(elinks, name=name).ets(end=end_link)
+    # the joints keep their indices in the whole robot (TIAGo's chain: q2, q5 … q11), which its
+    # C++ solvers read as indices into the chain's q: without renumbering, ik_LM never converges
+    # on a chain that skips joints (0 of 20 TIAGo targets), while its FK agrees
+    for k, e in enumerate(e for e in ets if e.isjoint):
+        e.jindex = k
+    return rtb.ETS(list(ets))
 
 
 @dataclass
@@ -425,9 +432,48 @@ def ints(text: str) -> list[int]:
     return [int(x) for x in text.split(",") if x.strip()]
 
 
+def bench(arm: Arm, args) -> tuple[str, list[Row], object]:
+    """One arm's report (markdown), rows and scenario."""
+    scn, sampler = load(arm)
+    T = scn.sample_targets(args.targets, seed=args.seed, dtype=torch.float64)
+    batches = [b for b in args.batches if b <= len(T)]
+    if len(batches) < len(args.batches):
+        print(f"skipping batch sizes larger than --targets {len(T)}", file=sys.stderr)
+    table_, fk_err = solvers(scn, sampler, arm, args.seed)
+    skip = [w.strip() for w in args.skip.split(",") if w.strip()]
+    table_ = {k: v for k, v in table_.items() if not any(w in k for w in skip)}
+    rows = run(scn, table_, T, batches, args.threads, args.seed)
+    return "\n".join(header(args, arm, scn, fk_err, len(T)) + table(rows)) + "\n", rows, scn
+
+
+def suite_table(results: dict[str, tuple[list[Row], object]]) -> list[str]:
+    """One line per arm: DOF, its shipped sampler's training seconds (metrics.json), robkinet's
+    raw and refined success, and refined µs/target and × ik_LM at every (threads, batch)."""
+    from robkinet.pretrained import pretrained_dir
+
+    keys = sorted({(r.threads, r.batch) for rows, _ in results.values() for r in rows})
+    head = ("| arm | DOF | train s | raw % | refined % | "
+            + " | ".join(f"{t} thr b{b}: µs, × ik_LM" for t, b in keys) + " |")
+    out = [head, "|" + "---|" * (5 + len(keys))]
+    for name, (rows, scn) in results.items():
+        by = {(r.threads, r.batch, r.solver): r for r in rows}
+        summary = json.loads((pretrained_dir(name) / "metrics.json").read_text())["summary"]
+        raw = [r.success for r in rows if r.solver == "robkinet raw"]
+        ref = [r.success for r in rows if r.solver == "robkinet refined"]
+        cells = []
+        for t, b in keys:
+            mine, lm = by.get((t, b, "robkinet refined")), by.get((t, b, "rtb ik_LM (C++)"))
+            cells.append(f"{mine.us_median:.0f}, {mine.per_second / lm.per_second:.2f}×"
+                         if mine and lm else "n/a")
+        out.append(f"| {name} | {scn.robot.dof} | {summary['train_seconds']:.0f} | "
+                   f"{100 * min(raw):.1f} | {100 * min(ref):.2f} | " + " | ".join(cells) + " |")
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--robot", default="panda", choices=sorted(ARMS))
+    ap.add_argument("--robot", default="panda", choices=[*sorted(ARMS), "all"],
+                    help="an arm, or all: every arm with a shipped sampler, then the suite table")
     ap.add_argument("--targets", type=int, default=1000)
     ap.add_argument("--batches", type=ints, default=[1, 10, 100, 1000], help="e.g. 1,10,100,1000")
     ap.add_argument("--threads", type=ints, default=[1, 2],
@@ -435,23 +481,36 @@ def main() -> None:
     ap.add_argument("--skip", default="", help="comma-separated solver rows to leave out, by a "
                     "word of their name (e.g. PseudoInverseIK,CLIK)")
     ap.add_argument("--seed", type=int, default=HELD_OUT_SEED, help="targets and CLIK starts")
-    ap.add_argument("--out", type=Path, default=None, help="also write the report here")
+    ap.add_argument("--out", type=Path, default=None, help="also write the report here (with "
+                    "--robot all: a folder, anchors_ARM.md for each arm and suite.md)")
     args = ap.parse_args()
-    arm = ARMS[args.robot]
-    scn, sampler = load(arm)
-    T = scn.sample_targets(args.targets, seed=args.seed, dtype=torch.float64)
-    too_big = [b for b in args.batches if b > len(T)]
-    if too_big:
-        print(f"skipping batch sizes {too_big}: larger than --targets {len(T)}", file=sys.stderr)
-        args.batches = [b for b in args.batches if b <= len(T)]
-    table_, fk_err = solvers(scn, sampler, arm, args.seed)
-    skip = [w.strip() for w in args.skip.split(",") if w.strip()]
-    table_ = {k: v for k, v in table_.items() if not any(w in k for w in skip)}
-    rows = run(scn, table_, T, args.batches, args.threads, args.seed)
-    text = "\n".join(header(args, arm, scn, fk_err, len(T)) + table(rows)) + "\n"
+    if args.robot != "all":
+        text, _, _ = bench(ARMS[args.robot], args)
+        print(text)
+        if args.out:
+            args.out.write_text(text)
+        return
+    results = {}
+    for name, arm in ARMS.items():
+        if arm.pretrained is None:
+            print(f"{name}: no shipped sampler, left out", file=sys.stderr)
+            continue
+        args.robot = name
+        text, rows, scn = bench(arm, args)
+        results[name] = (rows, scn)
+        print(text, flush=True)
+        if args.out:
+            args.out.mkdir(parents=True, exist_ok=True)
+            (args.out / f"anchors_{name}.md").write_text(text)
+    args.robot = "all"
+    lines = [f"# The arm suite against ik_LM ({args.targets} held-out targets each, seed "
+             f"{args.seed}; robkinet refined = `sample(T, refine=True)` of the shipped sampler; "
+             "× ik_LM = solutions/s over ik_LM's on the same targets in the same run; "
+             "per-arm details in anchors_ARM.md)", "", *suite_table(results)]
+    text = "\n".join(lines) + "\n"
     print(text)
     if args.out:
-        args.out.write_text(text)
+        (args.out / "suite.md").write_text(text)
 
 
 if __name__ == "__main__":
