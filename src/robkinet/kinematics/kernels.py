@@ -60,10 +60,15 @@ def _cache_dir_fallback() -> None:
     numba.config.CACHE_DIR = os.path.join(tempfile.gettempdir(), f"robkinet-numba-{user}")
 
 
-def _jit(f):
+def _jit(f=None, *, inline: bool = False, nogil: bool = False):
     """``numba.njit`` with an on-disk cache and numpy's error model (a division by zero gives
-    inf or NaN, as in torch, instead of raising)."""
-    options = {"cache": True, "error_model": "numpy"}
+    inf or NaN, as in torch, instead of raising); ``inline``: inlined where it is called (the
+    innermost helpers: no call, no reference counting of their array arguments; FK ~20 %
+    faster); ``nogil``: releases the GIL (an entry point that threads run side by side)."""
+    if f is None:
+        return lambda g: _jit(g, inline=inline, nogil=nogil)
+    options = {"cache": True, "error_model": "numpy", "nogil": nogil,
+               **({"inline": "always"} if inline else {})}
     try:
         return numba.njit(**options)(f)
     except RuntimeError:  # "cannot cache function ...: no locator available"
@@ -73,7 +78,8 @@ def _jit(f):
                 return numba.njit(**options)(f)
             except RuntimeError:
                 pass
-        return numba.njit(error_model="numpy")(f)  # compiled in every process
+        options.pop("cache")
+        return numba.njit(**options)(f)  # compiled in every process
 
 
 def chain_arrays(spec: ChainKernelSpec) -> tuple[np.ndarray, ...]:
@@ -92,7 +98,7 @@ def chain_arrays(spec: ChainKernelSpec) -> tuple[np.ndarray, ...]:
 
 
 # -- 4 x 4 rigid transforms ------------------------------------------------------------------
-@_jit
+@_jit(inline=True)
 def _local(j, x, pre, rk, rk2, ra, prism, out):
     """``out`` = joint ``j``'s transform at coordinate ``x``: ``pre[j] · motion(x)``."""
     if prism[j]:
@@ -112,7 +118,7 @@ def _local(j, x, pre, rk, rk2, ra, prism, out):
     out[3, 3] = 1.0
 
 
-@_jit
+@_jit(inline=True)
 def _mul(A, B, out):
     """``out = A @ B`` for 4 x 4 transforms whose last row is ``[0, 0, 0, 1]``."""
     for r in range(3):
@@ -744,7 +750,7 @@ def _refined(c, res_row, T, base_ur, f32, in_lo, in_hi, chain, arm, arm_lo, arm_
     return res[0, 0] != 0
 
 
-@numba.njit(cache=True, error_model="numpy", nogil=True)
+@_jit(nogil=True)
 def answer_batch(C, T, starts, first, last, base_ur, refine, f32, in_lo, in_hi, chain, arm,
                  arm_lo, arm_hi, dh, mount, lo, hi, region, ptol, rtol, w, branch_weight, c_lo,
                  c_hi, turn, rotation, iterations, damping, lm_ptol, lm_rtol, restart_iterations,
@@ -797,7 +803,7 @@ def answer_batch(C, T, starts, first, last, base_ur, refine, f32, in_lo, in_hi, 
         ok[i] = passed
 
 
-@numba.njit(cache=True, error_model="numpy", nogil=True)
+@_jit(nogil=True)
 def rank_batch(C, T, base_ur, chain, arm, arm_lo, arm_hi, dh, mount, lo, hi, region, ptol, rtol,
                w, branch_weight, order, ok):
     """:meth:`~robkinet.methods.Sampler.rank` of answers ``C (n, k, d)`` for ``T (n, 4, 4)``:
