@@ -238,14 +238,18 @@ def cmd_export(args) -> int:
 
 def cmd_view(args) -> int:
     try:
-        from .view import serve, urdf_sampler
+        from .view import serve, urdf_sampler, with_scene
 
         if (args.urdf is None) != (args.end_link is None):
             from .errors import InvalidInputError
 
             raise InvalidInputError("--urdf and --end-link go together")
-        sampler = (urdf_sampler(args.urdf, args.end_link, args.device) if args.urdf
-                   else _load(args))
+        if args.urdf:
+            sampler = urdf_sampler(args.urdf, args.end_link, args.device, scene=args.scene)
+        else:
+            sampler = _load(args)
+            if args.scene:
+                sampler = with_scene(sampler, args.scene)
         return serve(sampler, args.host, args.port)
     except KeyboardInterrupt:
         print("robkinet view: interrupted", file=sys.stderr)
@@ -417,7 +421,8 @@ def _add_view(sub) -> None:
     v = sub.add_parser("view", help="a browser page: drag a target, the robot follows (needs robkinet[view])",
                        description="Serve an interactive 3-D page (viser) on --host:--port: drag or "
                        "turn the gizmo and the sampler answers; a multi-head network's alternatives "
-                       "are translucent ghosts labelled ok/failed with their errors. Controls: "
+                       "are translucent ghosts labelled ok/failed with their errors (and the "
+                       "colliding pair, among a scene's obstacles). Controls: "
                        "refinement on/off, number of alternatives, a random reachable target. "
                        "Ctrl-C stops it.")
     src = _add_sampler_source(v)
@@ -425,6 +430,10 @@ def _add_view(sub) -> None:
                      "random sampling plus refinement (with --end-link; FILE may be "
                      "example-robot-data:RELATIVE/PATH)")
     v.add_argument("--end-link", metavar="NAME", help="end-effector link of the --urdf chain")
+    v.add_argument("--scene", metavar="FILE", help="obstacles (robkinet.Scene JSON) for a URDF "
+                   "robot: drawn, and the exact check counts collisions with them (and "
+                   "self-collisions); a sampler that has a scene (panda-shelf) gets this one "
+                   "instead; a trained network is unchanged")
     v.add_argument("--host", default="127.0.0.1", help="address to serve on [127.0.0.1]")
     v.add_argument("--port", type=int, default=8080, help="port to serve on; the next free one if "
                    "taken [8080]")

@@ -38,7 +38,8 @@ from .drawing import (
     wxyz_of,
 )
 
-__all__ = ["Answer", "Alternative", "SamplerView", "serve", "urdf_sampler", "MAX_STOCHASTIC"]
+__all__ = ["Answer", "Alternative", "SamplerView", "serve", "urdf_sampler", "with_scene",
+           "MAX_STOCHASTIC"]
 
 #: alternatives offered for a stochastic sampler (RS: independent draws)
 MAX_STOCHASTIC = 8
@@ -58,10 +59,14 @@ class Alternative:
     position_error: float
     rotation_error: float
     reason: str               #: ``"ok"`` or what failed (``CheckResult.reasons()``)
+    #: the colliding pair (``"LINK / obstacle i (box)"``) when the check found a collision
+    collision_pair: str | None = None
 
     def summary(self) -> str:
+        """``"ok|failed <mm> mm <deg>°"``, plus ``" collides <pair>"`` for a collision."""
         return (f"{'ok' if self.ok else 'failed'} {1e3 * self.position_error:.2f} mm "
-                f"{math.degrees(self.rotation_error):.2f}°")
+                f"{math.degrees(self.rotation_error):.2f}°"
+                + (f" collides {self.collision_pair}" if self.collision_pair else ""))
 
 
 @dataclass(frozen=True)
@@ -74,17 +79,48 @@ class Answer(Alternative):
     refine: bool = False
 
 
-def urdf_sampler(urdf: str, end_link: str, device: str = "cpu"):
-    """What ``robkinet view --urdf FILE --end-link L`` shows for a robot without a trained
-    sampler: random sampling (RS) on its reaching scenario (with refinement, its answers are
-    Levenberg–Marquardt solutions from random starts)."""
+def urdf_sampler(urdf: str, end_link: str, device: str = "cpu", scene: str | Path | None = None):
+    """What ``robkinet view --urdf FILE --end-link L [--scene S]`` shows for a robot without a
+    trained sampler: random sampling (RS) on its reaching scenario (with refinement, its answers
+    are Levenberg–Marquardt solutions from random starts). ``scene``, a
+    :class:`~robkinet.collision.Scene` JSON file, adds collisions with its obstacles and
+    self-collisions to the exact check (the URDF spec's ``#scene=FILE``)."""
     from ..config import TrainConfig
     from ..methods import make_sampler
     from ..scenarios import scenario, urdf_spec
 
-    spec = urdf_spec(urdf, end_link)
+    spec = urdf_spec(urdf, end_link, scene=scene)
     return make_sampler("rs").setup(scenario(spec), TrainConfig(scenario=spec, method="rs",
                                                                 device=device))
+
+
+def with_scene(sampler, scene: str | Path):
+    """``sampler`` (set up, e.g. ``rk.pretrained("panda")``) answering in its URDF robot's
+    reaching scenario with the obstacles of ``scene`` (a :class:`~robkinet.collision.Scene`
+    JSON file), as ``robkinet view --scene`` shows it: the same robot and the same network
+    (weights copied), its scenario rebuilt from the URDF spec with ``#scene=FILE``, so the exact
+    check (``ok``) counts collisions with those obstacles and self-collisions, and targets are
+    collision-free. A scene the sampler already had (``panda-shelf``'s shelf) is replaced, not
+    added to.
+
+    Raises :class:`~robkinet.errors.InvalidInputError` for a robot that is not a URDF chain
+    (planar2, the AMMR), and the scene loader's error for a missing or invalid file."""
+    from ..methods import make_sampler
+    from ..scenarios import scenario, urdf_spec
+
+    scn = sampler.scenario
+    robot = scn.robot
+    arm = robot.arm if isinstance(robot, MobileBaseArm) else robot
+    if not isinstance(arm, UrdfChain):
+        kind = type(robot).__name__ + (f" of a {type(arm).__name__}" if arm is not robot else "")
+        named = f"{robot.name}, " if robot.name != scn.name else ""
+        raise InvalidInputError(f"--scene needs a URDF robot; {scn.name} is {named}a {kind}, "
+                                "not a URDF chain")
+    spec = urdf_spec(arm.path, arm.end_link, arm.base_link, mobile=arm is not robot, scene=scene)
+    config = sampler.config.replace(scenario=spec)
+    rebuilt = make_sampler(config.method).setup(scenario(spec), config)
+    rebuilt.load_state_dict(sampler.model_state())
+    return rebuilt
 
 
 class SamplerView:
@@ -380,11 +416,13 @@ class SamplerView:
                 reasons = res_k.reasons()
                 others = [Alternative(qk[i].numpy().copy(), full_k[i].numpy().copy(),
                                       bool(res_k.ok[i]), float(res_k.position_error[i]),
-                                      float(res_k.rotation_error[i]), reasons[i])
+                                      float(res_k.rotation_error[i]), reasons[i],
+                                      _colliding_pair(res_k, i))
                           for i in range(len(qk))]
         return Answer(q[0].numpy().copy(), full[0].numpy().copy(), bool(res.ok[0]),
                       float(res.position_error[0]), float(res.rotation_error[0]), res.reasons()[0],
-                      target=T, alternatives=tuple(others), latency_s=latency, refine=refine)
+                      _colliding_pair(res, 0), target=T, alternatives=tuple(others),
+                      latency_s=latency, refine=refine)
 
     def _show(self, a: Answer, move_gizmo: bool) -> None:
         M = a.target[0].numpy()
@@ -446,6 +484,14 @@ class SamplerView:
         if self._own_server:
             with contextlib.redirect_stdout(io.StringIO()):  # viser's "Server stopped" note
                 self.server.stop()
+
+
+def _colliding_pair(res, i: int) -> str | None:
+    """Row ``i``'s colliding pair in a ``CheckResult``, or ``None`` when it is collision-free
+    (or the scenario checks no collisions)."""
+    if res.collision_free is None or bool(res.collision_free[i]):
+        return None
+    return res.collision_pair[i]
 
 
 def serve(sampler, host: str = "127.0.0.1", port: int = 8080, *, refine: bool = True,
