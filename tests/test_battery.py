@@ -1,5 +1,6 @@
-"""Battery-task simulation: capsule–box distance, workcell geometry, planner, episodes, CLI."""
+"""Battery-task simulation: contacts by AmmrChecker, workcell geometry, planner, episodes, CLI."""
 
+import dataclasses
 import itertools
 import json
 import math
@@ -7,18 +8,18 @@ import math
 import pytest
 import torch
 
-from robkinet.cli import main
+pytest.importorskip("coal")  # the simulation's contacts are AmmrChecker's (coal)
+
+from robkinet.cli import main  # noqa: E402
 from robkinet.errors import InvalidInputError
 from robkinet.experiments.battery import (
+    CONTACT_KINDS,
     ArmModel,
     BasePlanner,
     Episode,
     Pack,
     TaskConfig,
     Workcell,
-    arm_clearance,
-    box_sdf,
-    capsule_box_distance,
     load_sampler,
     make_episode,
     order_areas,
@@ -39,58 +40,63 @@ def dc():
     return load_sampler("ik")[0]
 
 
-def _brute_segment_box(p0, p1, half, n=4001):
-    """min over a dense grid of t of the point–box signed distance, computed by clamping."""
-    t = torch.linspace(0, 1, n, dtype=F64)
-    pts = p0[:, None] + t[None, :, None] * (p1 - p0)[:, None]
-    h = half[:, None].expand_as(pts)
-    closest = torch.maximum(torch.minimum(pts, h), -h)
-    outside = torch.linalg.vector_norm(pts - closest, dim=-1)
-    inside = (h - pts.abs()).amin(-1)
-    return torch.where(outside > 0, outside, -inside).amin(-1)
+def _ammr(base, q) -> torch.Tensor:
+    return torch.cat([torch.as_tensor(base, dtype=F64), torch.as_tensor(q, dtype=F64)])[None]
 
 
-def test_capsule_box_distance_matches_brute_force():
-    g = torch.Generator().manual_seed(3)
-    n = 300
-    p0 = torch.rand(n, 3, generator=g, dtype=F64) * 3 - 1.5
-    p1 = torch.rand(n, 3, generator=g, dtype=F64) * 3 - 1.5
-    half = torch.rand(n, 3, generator=g, dtype=F64) * 0.8 + 0.1
-    r = torch.rand(n, generator=g, dtype=F64) * 0.1
-    got = capsule_box_distance(p0, p1, r, half)
-    want = _brute_segment_box(p0, p1, half) - r
-    step = torch.linalg.vector_norm(p1 - p0, dim=-1) / 4000
-    # the grid can only overestimate the minimum, by at most one grid step
-    assert bool((got <= want + 1e-9).all())
-    assert bool((want - got <= step + 1e-9).all())
-    assert bool((got < 0).any()) and bool((got > 0).any())  # both overlapping and clear cases
+def test_contacts_come_from_the_ammr_checker_with_the_pair_named():
+    # base 1.2 m in front of pack 0, facing away from it (ψ = π/2): the arm stretched at DH zero
+    # points along world −y at about the shoulder's height, into pack 1 (a neighbour, 1.1 m off)
+    base = torch.tensor([math.pi / 2, 0.0, -1.2], dtype=F64)
+    stretched = torch.zeros(6, dtype=F64)
+    pair_cell = ArmModel(Workcell((Pack(), Pack(0.0, -2.8))))
+    alone = ArmModel(Workcell((Pack(),)))
+    assert float(pair_cell.cell.base_clearances(base[None, 1:3], 0)[0][0]) >= 0  # a legal base
+    hit = pair_cell.checker.check(_ammr(base, stretched))
+    assert not bool(hit.collision_free[0]) and hit.pair[0] == "wrist_1_link / obstacle 1 (box)"
+    clear, _, kind = pair_cell.contacts_of(base[None], stretched[None])
+    assert float(clear[0]) < -0.1 and CONTACT_KINDS[int(kind[0])] == "arm-pack"
+    # without the neighbour the same pose is free
+    assert alone.checker.check(_ammr(base, stretched)).reasons()[0].startswith("free")
+    assert float(alone.contacts_of(base[None], stretched[None])[0][0]) > 0
+    # the elbow folded back: the arm against itself
+    folded = torch.tensor([0.0, -math.pi / 2, 3.0, 0.0, 0.0, 0.0], dtype=F64)
+    assert alone.checker.check(_ammr(base, folded)).pair[0] == "upper_arm_link / wrist_2_link"
+    assert CONTACT_KINDS[int(alone.contacts_of(base[None], folded[None])[2][0])] == "arm-self"
 
 
-def test_capsule_box_distance_exact_cases():
-    half = torch.tensor([1.0, 0.5, 0.25], dtype=F64)
-    P = lambda *v: torch.tensor(v, dtype=F64)  # noqa: E731
-    # parallel to the top face, 0.3 above it
-    assert float(capsule_box_distance(P(-2, 0, 0.55), P(2, 0, 0.55), 0.1, half)) == pytest.approx(0.2)
-    # pointing at a corner from outside: the end point is nearest
-    d = float(capsule_box_distance(P(2, 1, 1), P(3, 2, 2), 0.0, half))
-    assert d == pytest.approx(math.sqrt(1 + 0.25 + 0.75 ** 2))
-    # passing through the box's centre: inside by the least half extent
-    assert float(capsule_box_distance(P(-3, 0, 0), P(3, 0, 0), 0.05, half)) == pytest.approx(-0.30)
-    # a minimum strictly inside the segment (a skew segment over an edge)
-    d = float(capsule_box_distance(P(1.5, -1, 0.25 + 0.2), P(1.5, 1, 0.25 + 0.2), 0.0, half))
-    assert d == pytest.approx(math.hypot(0.5, 0.2))
-    assert float(box_sdf(P(0, 0, 0), half)) == pytest.approx(-0.25)
+def test_a_planned_bolt_pose_is_free_and_keeps_the_margin_but_at_the_tool():
+    pack = Pack()
+    arm = ArmModel(Workcell((pack,)), clearance=0.01)
+    T = pack.bolts("random:1", torch.Generator().manual_seed(2))[0]
+    base = torch.tensor([-math.pi / 2, float(T[0, 3]), -1.2], dtype=F64)
+    br = arm.branches(base, T)
+    q, code = br.choose()
+    assert int(code) == OK and int(br.stage(0.01)) == OK
+    res = arm.checker.check(_ammr(base, q))
+    assert res.reasons()[0].startswith("free")
+    # the flange and the wrist-3 housing end ~0.5 mm past the flange, so the lid's 1 cm becomes
+    # ~9.5 mm there; everything else keeps the 1 cm margin
+    k = int((br.q - q).abs().sum(-1).argmin())
+    assert 0.009 < float(br.clearance[k]) < 0.01 <= float(br.body_clearance[k])
+    assert res.pair[0].startswith(("wrist_2_link / obstacle 0", "wrist_3_link / obstacle 0"))
+    # some of the branches that reach fold through the lid: counted, by the deepest pair's kind
+    assert arm.contacts["checked"] == int((br.reaches & br.in_limits).sum())
+    planned = sum(v for k, v in arm.contacts.items() if k.startswith("planned:"))
+    assert planned == int(((br.clearance < 0) & br.reaches & br.in_limits).sum()) >= 1
+    assert arm.contacts["planned:arm-pack"] >= 1
 
 
-def test_trimmed_tool_capsule_clears_the_lid_by_the_clearance():
-    # a vertical tool from 0.1166 m above the bolt down to the bolt, the box ending 1 cm below it
-    half = torch.tensor([[0.8, 0.5, 0.395]], dtype=F64)
-    T_box_world = make_transform(torch.eye(3, dtype=F64), torch.tensor([0, 0, -0.395], dtype=F64))[None]
-    pts = torch.tensor([[0, 0, 0.4], [0.0, 0, 0.1166 + 0.8], [0.0, 0, 0.8]], dtype=F64)
-    d = arm_clearance(pts, (0.01, 0.06), T_box_world, half)  # box top at z = 0.79
-    assert float(d[-1]) == pytest.approx(0.01, abs=1e-9)
-    untrimmed = arm_clearance(pts, (0.01, 0.06), T_box_world, half, trim_tool=False)
-    assert float(untrimmed[-1]) == pytest.approx(0.01 - 0.06, abs=1e-9)
+def test_pack_obstacle_is_the_pack_placed_in_the_world():
+    p = Pack(1.0, -2.0, 0.7, top=0.85)
+    box = p.obstacle(0.01)
+    assert box.size == pytest.approx((*p.workstation.pack_size, 0.84))
+    T = box.matrix()
+    assert torch.allclose(T[:2, 3], p.center_xy) and float(T[2, 3]) == pytest.approx(0.42)
+    assert torch.allclose(T[:3, :3], rot_z(torch.tensor(0.7, dtype=F64)), atol=1e-12)
+    with pytest.raises(InvalidInputError, match="clearance"):
+        p.obstacle(0.9)
+    assert Workcell((p, Pack())).scene(0.01).labels() == ["obstacle 0 (box)", "obstacle 1 (box)"]
 
 
 def test_pack_frames_and_rules():
@@ -204,6 +210,39 @@ def test_smoke_episode_per_task(dc, task):
         assert len(ep.cell.packs) >= 3 and sorted(rec["order"]) == list(range(len(ep.cell.packs)))
         assert float(ep.cell.base_clearances(ep.start[1:3], 0)[0]) >= 0.5
         assert rec["area_path_m"] <= rec["area_path_given_m"] + 1e-9
+
+
+def test_an_episodes_contact_counts_are_the_ammr_checkers(dc, monkeypatch):
+    from robkinet.collision import AmmrChecker
+
+    ep = _one_bolt_episode(Pack(), (0.2, -0.1))
+    rec = run_episode(ep, dc, TaskConfig(), torch.Generator().manual_seed(0))
+    assert rec["completed"] and rec["contacts"]["checked"] > 0
+    seen = []
+    real = AmmrChecker.check
+
+    def spy(self, q, *args, **kwargs):  # the real check, rows counted
+        seen.append(len(q))
+        return real(self, q, *args, **kwargs)
+
+    monkeypatch.setattr(AmmrChecker, "check", spy)
+    again = run_episode(ep, dc, TaskConfig(), torch.Generator().manual_seed(0))
+    assert again["contacts"] == rec["contacts"]
+    # every checked branch and the one executed pose went through the checker
+    assert sum(seen) == rec["contacts"]["checked"] + 1
+
+    def everything_touches(self, q, *args, **kwargs):  # every pair 1 m deep
+        r = real(self, q, *args, **kwargs)
+        return dataclasses.replace(r, collision_free=torch.zeros_like(r.collision_free),
+                                   min_distance=r.min_distance - 1.0, distances=r.distances - 1.0)
+
+    monkeypatch.setattr(AmmrChecker, "check", everything_touches)
+    stuck = run_episode(ep, dc, TaskConfig(), torch.Generator().manual_seed(0))
+    assert dict(stuck["failures"]) == {"collision": 1} and stuck["ok"] == 0
+    planned = sum(v for k, v in stuck["contacts"].items() if k.startswith("planned:"))
+    assert planned == stuck["contacts"]["checked"] > rec["contacts"].get("planned:arm-pack", 0)
+    row = summarize("task1", [stuck], TaskConfig(), "ammr-dc", "ik")
+    assert row["contacts"]["branches_checked"] == planned == sum(row["contacts"]["planned"].values())
 
 
 def _one_bolt_episode(pack: Pack, xy, top=None) -> Episode:

@@ -113,3 +113,42 @@ def test_bad_packs_and_configurations_are_named(checker):
         pack_obstacle((1.6, 1.0, 0.7))
     with pytest.raises(InvalidInputError):
         checker.check(torch.zeros(2, 6, dtype=torch.float64))
+
+
+def test_a_turned_pack_is_checked_as_turned():
+    # a 1.6 x 0.2 m slab turned by 90°: the base at y = 0.5 m is 0.4 m clear of it, not inside
+    slab = AmmrChecker(Scene([pack_obstacle((1.6, 0.2), height=0.7, yaw=np.pi / 2)]))
+    q = HOME.clone()
+    q[0, 1:3] = torch.tensor([0.0, 0.5], dtype=torch.float64)
+    assert not bool(slab.check(q).collision_free[0])  # along y it reaches y = 0.8: the base's in it
+    q[0, 1:3] = torch.tensor([0.5, 0.0], dtype=torch.float64)
+    r = slab.check(q, all_pairs=True)
+    base_slab = r.pair_names.index("mobile_base / obstacle 0 (box)")
+    assert float(r.distances[0, base_slab]) == pytest.approx(0.5 - 0.1 - 0.25, abs=1e-6)
+    with pytest.raises(InvalidInputError, match="yaw"):
+        pack_obstacle((1.6, 1.0), yaw=float("inf"))
+
+
+def test_obstacles_can_be_left_out_of_a_check():
+    under = pack_obstacle((1.6, 1.0), center=(2.0, 0.0), height=0.7)  # where HOME's base stands
+    both = AmmrChecker(Scene([pack_obstacle((1.6, 1.0), height=0.7), under]))
+    assert not bool(both.check(HOME).collision_free[0])
+    r = both.check(HOME, all_pairs=True, obstacles=[0])
+    assert bool(r.collision_free[0])
+    skipped = [j for j, name in enumerate(r.pair_names) if name.endswith("obstacle 1 (box)")]
+    assert torch.isnan(r.distances[0, skipped]).all() and not torch.isnan(r.distances[0, :skipped[0]]).any()
+    assert float(r.min_distance[0]) == float(r.distances[0].nan_to_num(nan=np.inf).min())
+    with pytest.raises(InvalidInputError, match="obstacles"):
+        both.check(HOME, obstacles=[2])
+
+
+def test_reach_bounds_every_primitive_horizontally(checker):
+    q = _random(300, seed=4)
+    W = checker.geometry_poses(q)
+    assert W.shape == (300, len(checker.geometries), 4, 4)
+    worst = 0.0
+    for g, (_, _, radius, length, _, _) in enumerate(PRIMITIVES, start=1):
+        for end in (-1.0, 1.0):  # a capsule's or cylinder's axis ends, then its radius
+            p = W[:, g, :3, 3] + end * W[:, g, :3, 2] * length / 2
+            worst = max(worst, float(torch.linalg.vector_norm(p[:, :2] - q[:, 1:3], dim=-1).max()) + radius)
+    assert worst <= checker.reach < worst + 0.5  # a bound, and not a loose one

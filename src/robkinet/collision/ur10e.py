@@ -26,6 +26,10 @@ Pairs (:attr:`AmmrChecker.pair_names`): every two links that are not one joint a
 mobile base and the shoulder count as adjacent: the arm's base housing joins them), then every
 link against every obstacle of the :class:`~.scene.Scene`, whose poses are in the **world** frame
 (the base moves): e.g. the battery packs as boxes (:func:`pack_obstacle`).
+
+The battery-task simulation (``robkinet reproduce tasks``) judges every planned and executed arm
+pose with this checker: the arm and the base against the pack being worked on and its
+neighbours, and the arm against itself and the base.
 """
 
 from __future__ import annotations
@@ -92,15 +96,19 @@ def _pose(position, quaternion=(1.0, 0.0, 0.0, 0.0)) -> torch.Tensor:
     return make_transform(_rotation(quaternion), torch.tensor(position, dtype=torch.float64))
 
 
-def pack_obstacle(size, center=(0.0, 0.0), height: float = 0.7) -> Obstacle:
-    """A battery pack as a box standing on the floor: footprint ``size`` (length along x, width
-    along y) centred at ``center`` (x, y), top at ``height`` (m), in the world frame."""
+def pack_obstacle(size, center=(0.0, 0.0), height: float = 0.7, yaw: float = 0.0) -> Obstacle:
+    """A battery pack as a box standing on the floor: footprint ``size`` (length along its x,
+    width along its y) centred at ``center`` (x, y), turned by ``yaw`` (rad) about the world z,
+    top at ``height`` (m), in the world frame."""
     if len(size) != 2 or len(center) != 2:
         raise InvalidInputError(f"pack: expected size (sx, sy) and center (x, y), got {size}, {center}")
-    if not (isinstance(height, int | float) and math.isfinite(height) and height > 0):
+    for name, value in (("height", height), ("yaw", yaw)):
+        if not (isinstance(value, int | float) and math.isfinite(value)):
+            raise InvalidInputError(f"pack {name}: expected a finite number, got {value!r}")
+    if height <= 0:
         raise InvalidInputError(f"pack height: expected a finite number > 0 (m), got {height!r}")
-    T = torch.eye(4, dtype=torch.float64)
-    T[:3, 3] = torch.tensor([float(center[0]), float(center[1]), height / 2], dtype=torch.float64)
+    T = _pose((float(center[0]), float(center[1]), height / 2),
+              (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)))
     return Obstacle.box([float(size[0]), float(size[1]), float(height)], T.tolist())
 
 
@@ -135,6 +143,15 @@ class AmmrChecker:
             shape = (coal.Capsule if kind == "capsule" else coal.Cylinder)(radius, length)
             self.geometries.append((LINKS.index(link), shape, _pose(position, quaternion)))
         self._obstacles = [(obstacle_shape(o), o.matrix()) for o in scene]
+        #: a bound (m) on any primitive point's horizontal distance from the base's vertical
+        #: axis: the body offsets past the shoulder laid end to end, then the primitive's reach in
+        #: its link (centre + half length + radius); the base box's half diagonal
+        chain = [0.0, 0.0]  # the mobile base and the shoulder sit on the axis
+        for _, offset, _, _ in BODIES[1:]:
+            chain.append(chain[-1] + math.hypot(*offset))
+        self.reach = max([math.hypot(size[0], size[1]) / 2]
+                         + [chain[LINKS.index(link)] + math.hypot(*position) + length / 2 + radius
+                            for link, _, radius, length, position, _ in PRIMITIVES])
         pairs, names = [], []
         for a in range(len(self.geometries)):
             for b in range(a + 1, len(self.geometries)):
@@ -149,7 +166,9 @@ class AmmrChecker:
             for k in range(len(scene)):
                 pairs.append((a, None, k))
                 names.append(f"{LINKS[self.geometries[a][0]]} / {labels[k]}")
-        self._pairs = pairs
+        #: each pair as ``(geometry a, geometry b, None)`` (self) or ``(geometry a, None,
+        #: obstacle k)``, indices into :attr:`geometries` and the scene, in :attr:`pair_names`' order
+        self.pair_index = tuple(pairs)
         #: the checked pairs' names, ``"A / B"``
         self.pair_names = tuple(names)
         self._T_mount_arm = _pose((0.0, 0.0, 0.0), ARM_BASE)
@@ -179,6 +198,15 @@ class AmmrChecker:
         forward kinematics gives it."""
         return self.link_poses(q)[:, -1] @ _pose(*FLANGE)
 
+    def geometry_poses(self, q) -> torch.Tensor:
+        """``q (n, 9)`` → ``(n, G, 4, 4)`` float64 world poses of the ``G`` collision geometries
+        (:attr:`geometries`' order: the base box at its centre, then :data:`PRIMITIVES`; a
+        capsule's or cylinder's axis is its local z)."""
+        links = self.link_poses(q)
+        index = torch.tensor([g[0] for g in self.geometries])
+        local = torch.stack([g[2] for g in self.geometries])
+        return links[:, index] @ local
+
     def _validated(self, q) -> torch.Tensor:
         q = check_trailing(q, "q", (self.dof,))
         if q.dim() != 2:
@@ -186,13 +214,24 @@ class AmmrChecker:
         return q.detach().to(device="cpu", dtype=torch.float64)
 
     # -- the check ------------------------------------------------------------------------------
-    def check(self, q, distances: bool = True, all_pairs: bool = False) -> CollisionResult:
+    def check(self, q, distances: bool = True, all_pairs: bool = False,
+              obstacles=None) -> CollisionResult:
         """Check ``q (n, 9)`` for collisions (coal's collision test on every pair) and, with
         ``distances`` (default), the closest pair's signed distance; ``all_pairs`` also returns
-        every pair's. Joint limits and the keep-out zone are not checked."""
+        every pair's. ``obstacles``: indices of the scene's obstacles to check (default all); the
+        pairs with the others are skipped (``NaN`` in ``distances``), e.g. obstacles known to be
+        beyond :attr:`reach`. Joint limits and the keep-out zone are not checked."""
         coal = self._coal
-        links = self.link_poses(q).numpy()
-        n, P = len(links), len(self.pair_names)
+        placed_all = self.geometry_poses(q).numpy()
+        n, P = len(placed_all), len(self.pair_names)
+        if obstacles is None:
+            skip = set()
+        else:
+            keep = {int(k) for k in obstacles}
+            if not keep <= set(range(len(self.scene))):
+                raise InvalidInputError(f"obstacles: expected indices in [0, {len(self.scene)}), "
+                                        f"got {sorted(keep)}")
+            skip = set(range(len(self.scene))) - keep
         free = np.ones(n, dtype=bool)
         mind = np.full(n, math.inf if distances or all_pairs else math.nan)
         worst = [""] * n
@@ -203,11 +242,11 @@ class AmmrChecker:
         obstacles = [(shape, coal.Transform3s(T[:3, :3].numpy(), T[:3, 3].numpy()))
                      for shape, T in self._obstacles]
         for r in range(n):
-            placed = []
-            for link, shape, local in self.geometries:
-                W = links[r, link] @ local.numpy()
-                placed.append((shape, coal.Transform3s(W[:3, :3], W[:3, 3])))
-            for p, (a, b, k) in enumerate(self._pairs):
+            placed = [(shape, coal.Transform3s(W[:3, :3], W[:3, 3]))
+                      for (_, shape, _), W in zip(self.geometries, placed_all[r], strict=True)]
+            for p, (a, b, k) in enumerate(self.pair_index):
+                if k in skip:
+                    continue
                 first, second = placed[a], placed[b] if k is None else obstacles[k]
                 hit = coal.collide(*first, *second, creq, coal.CollisionResult()) > 0
                 if hit and free[r]:

@@ -9,7 +9,6 @@ from pathlib import Path
 import torch
 
 from ...plots import _plt, _save
-from .collision import arm_points
 from .workcell import Pack
 
 __all__ = ["task_figures", "plot_topdown", "plot_arm", "footprint_outline"]
@@ -87,7 +86,8 @@ def plot_topdown(ep, rec, path, title: str = "") -> Path:
 
 
 def _box_edges(pack: Pack, clearance: float):
-    T, h = pack.box(clearance)
+    box = pack.obstacle(clearance)
+    T, h = box.matrix(), torch.tensor(box.size, dtype=_F64) / 2
     corners = torch.tensor([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)],
                            dtype=_F64) * h
     w = corners @ T[:3, :3].T + T[:3, 3]
@@ -98,11 +98,18 @@ def _box_edges(pack: Pack, clearance: float):
 
 def plot_arm(ep, stop, bolt_index: int, arm_model, path) -> Path:
     """The arm at one bolt of ``stop`` (true base, executed joints): 3-D view and a side view in
-    the vertical plane through the base and the bolt, with the pack's collision box."""
+    the vertical plane through the base and the bolt, with the pack's collision box and the
+    arm's collision primitives (:class:`~robkinet.collision.AmmrChecker`)."""
     plt = _plt()
     base = torch.tensor(stop["true"], dtype=_F64)
     q = torch.tensor(stop["arm"][bolt_index], dtype=_F64)
-    pts = arm_points(arm_model.arm, arm_model.robot.mount_pose(base), q).numpy()
+    full = torch.cat([base, q])[None]
+    # the arm's chain: the mount, the link bodies' origins, the flange
+    links = arm_model.checker.link_poses(full)[0, 1:, :3, 3]
+    flange = arm_model.checker.flange_pose(full)[0, :3, 3]
+    mount = arm_model.robot.mount_pose(base)[:3, 3]
+    pts = torch.cat([mount[None], links, flange[None]]).numpy()
+    prims = arm_model.primitives(base, q)
     bolt = stop["bolts"][bolt_index]
     pack = ep.cell.packs[stop["pack"]]
     fig = plt.figure(figsize=(11, 4.8))
@@ -113,7 +120,9 @@ def plot_arm(ep, stop, bolt_index: int, arm_model, path) -> Path:
     T = ep.bolts[stop["pack"]]
     ax.scatter(T[:, 0, 3], T[:, 1, 3], T[:, 2, 3], color="tab:green", s=8)
     ax.plot([pts[0, 0]] * 2, [pts[0, 1]] * 2, [0, pts[0, 2]], color="k", lw=4)
-    ax.plot(pts[:, 0], pts[:, 1], pts[:, 2], color="tab:blue", lw=4, marker="o", ms=4)
+    ax.plot(pts[:, 0], pts[:, 1], pts[:, 2], color="tab:blue", lw=1, marker="o", ms=3)
+    for a, b, _, _ in prims:
+        ax.plot(*zip(a.tolist(), b.tolist(), strict=True), color="tab:blue", lw=5, alpha=0.5)
     ax.scatter([bolt[0]], [bolt[1]], [bolt[2]], color="tab:red", s=30)
     lo = torch.minimum(torch.tensor(w).amin(0), torch.tensor(pts).amin(0))
     hi = torch.maximum(torch.tensor(w).amax(0), torch.tensor(pts).amax(0))
@@ -125,23 +134,21 @@ def plot_arm(ep, stop, bolt_index: int, arm_model, path) -> Path:
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_zlabel("z (m)")
-    ax.set_title("UR10e capsule axes at a bolt (true base)")
+    ax.set_title("UR10e link chain and collision primitives' axes at a bolt (true base)",
+                 fontsize=9)
     # side view: horizontal axis along base → bolt
     ax2 = fig.add_subplot(1, 2, 2)
     o = pts[0, :2]
     u = torch.tensor([bolt[0] - o[0], bolt[1] - o[1]], dtype=_F64)
     u = (u / torch.linalg.vector_norm(u)).numpy()
     s = (pts[:, :2] - o) @ u
-    r = arm_model.radii[0]
-    for i in range(len(pts) - 1):  # a capsule's orthogonal projection is a stadium, same radius
-        a, b = (s[i], pts[i, 2]), (s[i + 1], pts[i + 1, 2])
-        if i == len(pts) - 2:  # the tool capsule is trimmed by its radius at the flange
-            d = math.hypot(a[0] - b[0], a[1] - b[1])
-            t = min(arm_model.radii[i], d) / max(d, 1e-12)
-            b = (b[0] + t * (a[0] - b[0]), b[1] + t * (a[1] - b[1]))
-        st = _stadium(a, b, arm_model.radii[i])
-        ax2.fill(st[:, 0], st[:, 1], color="tab:blue", alpha=0.18, lw=0)
-        ax2.plot(s[i:i + 2], pts[i:i + 2, 2], color="tab:blue", lw=2)
+    # a capsule's orthogonal projection is a stadium of the same radius (a cylinder's lies
+    # inside its capsule's: drawn as that)
+    for a, b, radius, _ in prims:
+        a, b = a.numpy(), b.numpy()
+        st = _stadium(((a[:2] - o) @ u, a[2]), ((b[:2] - o) @ u, b[2]), radius)
+        ax2.fill(st[:, 0], st[:, 1], color="tab:blue", alpha=0.25, lw=0)
+    ax2.plot(s, pts[:, 2], color="tab:blue", lw=1, marker="o", ms=3)
     ax2.plot([0, 0], [0, pts[0, 2]], color="k", lw=4)
     s_in, s_out = _section(pack, o, u)
     if s_in < s_out:
@@ -152,7 +159,7 @@ def plot_arm(ep, stop, bolt_index: int, arm_model, path) -> Path:
     ax2.set_aspect("equal")
     ax2.set_xlabel("along base → bolt (m)")
     ax2.set_ylabel("z (m)")
-    ax2.set_title(f"side view; capsule radius {r:g} m (shaded)")
+    ax2.set_title("side view; collision primitives shaded (AmmrChecker)", fontsize=9)
     ax2.legend(fontsize=7, loc="upper right")
     return _save(fig, path)
 
@@ -198,6 +205,6 @@ def task_figures(task: str, runs, out_dir: Path, cfg) -> list[Path]:
     written = [plot_topdown(ep, rec, out_dir / f"tasks_{task}_topdown.png")]
     stops = [s for s in rec["stops"] if s["arm"]]
     if task == "task2" and stops:
-        arm = ArmModel(ep.cell, radii=(cfg.link_radius,) * 6, clearance=cfg.box_clearance)
+        arm = ArmModel(ep.cell, clearance=cfg.box_clearance)
         written.append(plot_arm(ep, stops[0], 0, arm, out_dir / "tasks_arm_at_bolt.png"))
     return written

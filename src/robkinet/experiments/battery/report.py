@@ -69,11 +69,23 @@ def _causes(d: dict) -> str:
     return ", ".join(parts) if parts else "none"
 
 
+def _contacts(c: dict | None) -> str:
+    """``"1.23 % of 4,567 (arm-pack 1.00 %, arm-self 0.23 %)"`` for a row's ``contacts``."""
+    if not c or not c.get("branches_checked"):
+        return "—"
+    n = c["branches_checked"]
+    kinds = {k: v for k, v in c["planned"].items() if v}
+    share = ", ".join(f"{k} {100 * v / n:.2f} %" for k, v in kinds.items())
+    executed = sum(c["executed"].values())
+    return (f"{100 * sum(kinds.values()) / n:.2f} % of {n:,}" + (f" ({share})" if share else "")
+            + (f"; executed poses in contact: {executed}" if executed else ""))
+
+
 def tasks_markdown(rows: list[dict], sensitivity: list[dict] | None = None) -> str:
     out = ["| task | arm aimed by | episodes | bolts | completion | bolts done | base moves / episode "
            "| base travel / episode | decision ms / bolt (sampler) | failed bolts by cause "
-           "| recovered by retry | base moves to a sampler base |",
-           "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+           "| recovered by retry | base moves to a sampler base | IK branches in contact |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         mode = ("camera, bolt relative to the robot" if r["relative_perception"]
                 else "measured base (no camera)")
@@ -83,7 +95,7 @@ def tasks_markdown(rows: list[dict], sensitivity: list[dict] | None = None) -> s
             f"{r['base_moves']:.2f} | {r['base_travel_m']:.2f} m | {r['decision_ms_per_bolt']:.1f} "
             f"({r.get('sampler_ms_per_bolt', float('nan')):.1f}) | "
             f"{_causes(r['failures_by_cause'])} | {_causes(r['recovered_by_cause'])} | "
-            f"{100 * r['base_sources']['sampler']:.1f} % |")
+            f"{100 * r['base_sources']['sampler']:.1f} % | {_contacts(r.get('contacts'))} |")
     if rows:
         r = rows[0]
         c = r["config"]
@@ -94,7 +106,10 @@ def tasks_markdown(rows: list[dict], sensitivity: list[dict] | None = None) -> s
                    f"command; localisation σ = {100 * c['loc_sigma']:g} cm / "
                    f"{c['loc_yaw_sigma_deg']:g}°; camera σ = {1000 * c['perception_sigma']:g} mm / "
                    f"{c['perception_rot_sigma_deg']:g}°; success = 1 mm and 1° at the true base, "
-                   f"joints in limits, base outside keep-out, no arm–pack collision.")
+                   f"joints in limits, base outside keep-out, no contact (AmmrChecker: the arm "
+                   f"and the base against every pack, the arm against itself and the base). "
+                   f"*IK branches in contact*: of the branches reaching a bolt within the limits "
+                   f"that planning checked, the share in contact, by the deepest pair's kind.")
     own = [r for r in rows if r.get("sampler_base_serves_own_bolt") is not None]
     if own:
         out.append("A *sampler base* is the sampler's answer for some bolt (pushed out to the "

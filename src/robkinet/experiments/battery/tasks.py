@@ -6,7 +6,8 @@ it then localises itself at ``measured = true + localisation noise`` (σ ``loc_s
 ``loc_yaw_sigma_deg``). The arm's joints are solved by the closed-form IK (branch: the feasible one
 with most clearance, or the one nearest a whole-body sampler's arm answer) and *executed from the
 true base*, so a bolt is judged by ``FK(true base, joints)`` against the bolt, by the true base's
-keep-out, and by collisions at the true base (:meth:`ArmModel.judge`).
+keep-out, and by contacts at the true base (:meth:`ArmModel.judge`: the arm and the base against
+every pack, the arm against itself and the base, by :class:`~robkinet.collision.AmmrChecker`).
 
 Two ways to aim the arm, both reported:
 
@@ -45,7 +46,7 @@ import torch
 
 from ...errors import InvalidInputError, lookup
 from ...kinematics import exp_so3, make_transform
-from .arm import CAUSES, OK, ArmModel
+from .arm import CAUSES, CONTACT_KINDS, OK, ArmModel
 from .planner import BasePlanner, order_areas, path_length
 from .workcell import Pack, Workcell
 
@@ -78,8 +79,8 @@ class TaskConfig:
     perception_rot_sigma_deg: float = _f(0.0, "std of the camera's bolt orientation error (deg)")
     keep_out_margin: float = _f(0.08, "commanded bases keep this much more than the keep-out rule")
     robust_radius: float = _f(0.06, "a bolt must stay in reach if the base lands this far off")
-    collision_margin: float = _f(0.01, "planned arm capsules keep this far from the packs")
-    link_radius: float = _f(0.06, "radius of the arm's capsules")
+    collision_margin: float = _f(0.01, "planned poses keep this far from the packs and from "
+                                 "themselves (AmmrChecker's pairs; the tool flange may near the lid)")
     box_clearance: float = _f(0.01, "the packs' collision boxes end this far below the lid")
     max_bases_per_bolt: int = _f(3, "bases tried for a bolt the robot finds out of its reach")
     arm_attempts: int = _f(3, "executions per bolt from one base (re-localising in between)")
@@ -93,7 +94,7 @@ class TaskConfig:
             raise InvalidInputError("episodes, max_bases_per_bolt and arm_attempts must be >= 1")
         for name in ("drive_sigma", "drive_yaw_sigma_deg", "loc_sigma", "loc_yaw_sigma_deg",
                      "perception_sigma", "perception_rot_sigma_deg", "keep_out_margin",
-                     "robust_radius", "collision_margin", "link_radius", "box_clearance"):
+                     "robust_radius", "collision_margin", "box_clearance"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise InvalidInputError(f"{name}: expected a finite number >= 0, got {v!r}")
@@ -197,7 +198,7 @@ def _perceived(T_bolt, sigma, rot_sigma_deg, g):
 def run_episode(ep: Episode, sampler, cfg: TaskConfig, generator: torch.Generator,
                 use_wbc_arm: bool = False) -> dict:
     """Simulate ``ep``; returns its record (see :func:`summarize` for the fields used)."""
-    arm = ArmModel(ep.cell, radii=(cfg.link_radius,) * 6, clearance=cfg.box_clearance)
+    arm = ArmModel(ep.cell, clearance=cfg.box_clearance)
     planner = BasePlanner(sampler, arm, cfg.keep_out_margin, cfg.collision_margin,
                           cfg.robust_radius)
     g = generator
@@ -263,6 +264,7 @@ def run_episode(ep: Episode, sampler, cfg: TaskConfig, generator: torch.Generato
                 rec["outcomes"].append((k, b, CAUSES[code]))
             measured = _noisy(true, cfg.loc_sigma, cfg.loc_yaw_sigma_deg, g)
     rec["completed"] = rec["ok"] == rec["bolts"]
+    rec["contacts"] = dict(arm.contacts)
     return rec
 
 
@@ -300,11 +302,12 @@ def summarize(task: str, records: list[dict], cfg: TaskConfig, sampler_name: str
     """One row of ``tasks.json`` from the episode records of ``task``."""
     n = len(records)
     bolts = sum(r["bolts"] for r in records)
-    fails, recovered, sources = Counter(), Counter(), Counter()
+    fails, recovered, sources, contacts = Counter(), Counter(), Counter(), Counter()
     for r in records:
         fails.update(r["failures"])
         recovered.update(r["recovered"])
         sources.update(r["sources"])
+        contacts.update(r.get("contacts", {}))
     mean = lambda k: sum(r[k] for r in records) / n  # noqa: E731
     moves = sum(sources.values())
     row = {
@@ -322,6 +325,9 @@ def summarize(task: str, records: list[dict], cfg: TaskConfig, sampler_name: str
         "sampler_ms_per_bolt": 1e3 * sum(r.get("sampler_s", 0.0) for r in records) / max(1, bolts),
         "failures_by_cause": {c: fails.get(c, 0) for c in CAUSES[1:]},
         "recovered_by_cause": {c: recovered.get(c, 0) for c in CAUSES[1:]},
+        "contacts": {"checker": "AmmrChecker", "branches_checked": contacts.get("checked", 0),
+                     **{stage: {k: contacts.get(f"{stage}:{k}", 0) for k in CONTACT_KINDS}
+                        for stage in ("planned", "executed")}},
         "base_sources": {s: sources.get(s, 0) / max(1, moves)
                          for s in ("sampler", "sampler-nearby", "ring")},
         "sampler_base_serves_own_bolt": (sum(r.get("own_base_ok", 0) for r in records)

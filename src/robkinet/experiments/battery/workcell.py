@@ -4,7 +4,8 @@ A :class:`Pack` wraps a :class:`~robkinet.scenarios.Workstation` (the geometry t
 trained on, in the *pack frame*) and places it in the world at ``(x, y, yaw)``; the bolts of one
 pack lie in one plane at height ``top`` (a real lid is flat). A :class:`Workcell` is a tuple of
 packs: the base must stay outside *every* pack's keep-out zone and within the workcell radius of
-the pack it works on; the arm must not touch any pack.
+the pack it works on; the robot must not touch any pack (:meth:`Workcell.scene`, checked by
+:class:`~robkinet.collision.AmmrChecker`).
 
 Bolt layouts (pack frame, inside ``bolt_edge_margin`` of the lid's edge; every bolt's tool yaw is
 uniform in [−π, π) — a hex head sits at any angle):
@@ -23,6 +24,7 @@ from dataclasses import dataclass, field
 
 import torch
 
+from ...collision import Obstacle, Scene, pack_obstacle
 from ...errors import InvalidInputError
 from ...kinematics import invert, make_transform, rot_x, rot_z
 from ...scenarios import Workstation
@@ -107,17 +109,13 @@ class Pack:
         return self.workstation.cell_radius - torch.linalg.vector_norm(
             xy - self.center_xy.to(xy), dim=-1)
 
-    def box(self, clearance: float) -> tuple[torch.Tensor, torch.Tensor]:
-        """The pack as a solid box from the floor to ``top − clearance``:
-        ``(T_world_box (4, 4), half extents (3,))``, the box frame at its centre."""
+    def obstacle(self, clearance: float) -> Obstacle:
+        """The pack as a solid box from the floor to ``top − clearance``, in the world
+        (:func:`~robkinet.collision.pack_obstacle`; its pose is the box's centre)."""
         h = self.top - clearance
         if h <= 0:
             raise InvalidInputError("collision clearance must stay below the pack's top")
-        cx, cy = self.workstation.pack_center
-        T = self.T_world_pack @ make_transform(torch.eye(3, dtype=_F64),
-                                               torch.tensor([cx, cy, h / 2], dtype=_F64))
-        sx, sy = self.workstation.pack_size
-        return T, torch.tensor([sx / 2, sy / 2, h / 2], dtype=_F64)
+        return pack_obstacle(self.workstation.pack_size, self.center_xy.tolist(), h, self.yaw)
 
     # bolts ---------------------------------------------------------------------------------------
     def bolts(self, layout: str, generator: torch.Generator) -> torch.Tensor:
@@ -192,7 +190,6 @@ class Workcell:
         keep = torch.stack([p.keep_out_clearance(xy) for p in self.packs], -1).amin(-1)
         return keep, self.packs[pack].cell_clearance(xy)
 
-    def boxes(self, clearance: float) -> tuple[torch.Tensor, torch.Tensor]:
-        """Every pack as a box: ``(T_box_world (P, 4, 4), half extents (P, 3))``."""
-        Ts, halves = zip(*(p.box(clearance) for p in self.packs), strict=True)
-        return invert(torch.stack(Ts)), torch.stack(halves)
+    def scene(self, clearance: float) -> Scene:
+        """Every pack as a box (:meth:`Pack.obstacle`), obstacle ``k`` being pack ``k``."""
+        return Scene([p.obstacle(clearance) for p in self.packs])
