@@ -165,6 +165,8 @@ def test_judge_reports_keep_out_collision_and_tolerance():
     low[2, 3] = 0.3
     q_low, _ = arm.branches(base, low).choose(margin=-10)
     assert arm.judge(base, q_low, low, 0) == COLLISION
+    assert arm.checker.check(_ammr(base, q_low)).pair[0].endswith(" / obstacle 0 (box)")
+    assert arm.contacts["executed:arm-pack"] == 1  # only the folded pose was executed in contact
 
 
 def test_planner_pushes_bases_out_of_the_margin(dc):
