@@ -15,7 +15,7 @@ $(VENV)/.stamp-base: pyproject.toml
 	touch $@
 
 $(VENV)/.stamp-dev: $(VENV)/.stamp-base
-	$(PY) -m pip install -q -e ".[dev,plot,rl,export,urdf,tune,view,fast]"
+	$(PY) -m pip install -q -e ".[dev,plot,rl,export,urdf,tune,view,fast,collision]"
 	touch $@
 
 venv: $(VENV)/.stamp-base

@@ -1,7 +1,7 @@
 """Collision checking: obstacle scenes (:class:`Scene` of box, sphere, capsule and cylinder
 :class:`Obstacle`\\ s, JSON in and out) and the exact checker of a URDF robot against itself and
-a scene (:class:`CollisionChecker`, Pinocchio + coal: ``pip install pin``), and the sphere model
-of a robot for a differentiable collision cost (:class:`SphereModel`, spheres fitted to the
+a scene (:class:`CollisionChecker`, Pinocchio + coal: ``pip install 'robkinet[collision]'``), and
+the sphere model of a robot for a differentiable collision cost (:class:`SphereModel`, spheres fitted to the
 checker's geometries by :func:`fit_robot_spheres`; torch only once built). The AMMR's UR10e has
 no URDF: :class:`AmmrChecker` checks it by collision primitives (capsules on its DH chain, the
 mobile base as a box, packs as boxes: :func:`pack_obstacle`).

@@ -1,5 +1,5 @@
 """Exact collision checking of a URDF robot against itself and a :class:`~.scene.Scene`, with
-Pinocchio and its collision library coal (``pip install pin``).
+Pinocchio and its collision library coal (``pip install 'robkinet[collision]'``).
 
 :class:`CollisionChecker` loads the robot's kinematic model (``pin.Model``) and its collision
 geometries (``pin.GeometryModel``) from the URDF, adds each obstacle as a geometry fixed to the
@@ -56,7 +56,8 @@ def _pin():
     try:
         import pinocchio as pin
     except ImportError:
-        raise RobkinetError("collision checking needs Pinocchio: pip install pin") from None
+        raise RobkinetError("collision checking needs Pinocchio: "
+                            "pip install 'robkinet[collision]'") from None
     return pin
 
 
@@ -68,8 +69,8 @@ def coal_module():
         try:
             import hppfcl as coal
         except ImportError:
-            raise RobkinetError("collision checking needs Pinocchio with coal: pip install pin"
-                                ) from None
+            raise RobkinetError("collision checking needs Pinocchio with coal (pin >= 4): "
+                                "pip install 'robkinet[collision]'") from None
     return coal
 
 

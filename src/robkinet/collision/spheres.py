@@ -63,7 +63,7 @@ def _coal():
             import hppfcl as coal
         except ImportError:
             raise RobkinetError("fitting spheres to a mesh, capsule or cylinder needs coal: "
-                                "pip install pin") from None
+                                "pip install 'robkinet[collision]'") from None
     return coal
 
 
