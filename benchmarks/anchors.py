@@ -45,7 +45,6 @@ import sys
 import threading
 import time
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
@@ -89,6 +88,8 @@ CLIK = {"iterations": 30, "starts": 100, "eps": 1e-6, "damping": 1e-6}
 #: pytorch-kinematics PseudoInverseIK
 PK = {"num_retries": 10, "max_iterations": 50, "pos_tolerance": 1e-3, "rot_tolerance": math.radians(1)}
 REPEATS = 3
+#: one-target solvers timed on one thread only (their rows at more threads would repeat it)
+SERIAL_ONLY = ("rtb ik_NR (C++)", "pinocchio CLIK")
 FK_TOL = {"float64": 1e-9, "float32": 1e-5}
 
 #: targets (b, 4, 4) float64, threads -> q (b, dof) in robkinet's order
@@ -247,22 +248,12 @@ def pk_fk(chain):
 # -- solvers: targets (b, 4, 4) float64 -> q (b, dof) in robkinet's order ---------------------
 
 
-_POOLS: dict[int, ThreadPoolExecutor] = {}
-
-
 def per_target(fn: Callable[[np.ndarray], np.ndarray]) -> Solve:
-    """A batch solver from a one-target one: one call per target; with ``threads`` > 1 the
-    targets of a batch are spread over that many Python threads, as a user with that many
-    cores would run them (roboticstoolbox's C++ solvers release the GIL or not: the timing
-    says)."""
-
-    def solve(T: torch.Tensor, threads: int) -> torch.Tensor:
-        if threads == 1 or len(T) == 1:
-            return torch.from_numpy(np.stack([fn(t) for t in T.numpy()]))
-        pool = _POOLS.setdefault(threads, ThreadPoolExecutor(threads))
-        return torch.from_numpy(np.stack(list(pool.map(fn, T.numpy()))))
-
-    return solve
+    """A batch solver from a one-target one: one call per target, on one thread whatever
+    ``threads`` says (roboticstoolbox's C++ solvers hold the GIL: on two Python threads they
+    ran slower than on one; the tables credit them with perfect scaling instead, see
+    :func:`table`)."""
+    return lambda T, threads: torch.from_numpy(np.stack([fn(t) for t in T.numpy()]))
 
 
 def clik(arm: PinArm, rng: np.random.Generator, iterations: int, starts: int, eps: float,
@@ -367,6 +358,8 @@ def run(scn, table: dict[str, Solve], T, batches, threads_list, seed: int) -> li
         torch.set_num_threads(threads)
         for batch in batches:
             for name, solve in table.items():
+                if threads > 1 and name in SERIAL_ONLY:
+                    continue  # runs on one thread anyway (ik_LM stays: the ratios' reference)
                 torch.manual_seed(seed)  # PseudoInverseIK's random starts
                 rows.append(measure(name, solve, scn, T, batch, threads))
                 r = rows[-1]
@@ -403,8 +396,10 @@ def header(args, arm: Arm, scn, fk_err: dict[str, float], n: int) -> list[str]:
         f"- timing: {REPEATS} passes over all targets after one warm-up call; us/target min / "
         "median of the passes; success over the passes; solutions/s = success x targets / median "
         "pass; x ik_LM = solutions/s over ik_LM's in the same block; with 2 threads robkinet "
-        "uses torch's and its kernels' threads, the one-target solvers (ik_LM, ik_NR, CLIK) run "
-        "a batch's targets on that many Python threads",
+        "uses torch's and its kernels' threads, the one-target solvers (ik_LM, ik_NR, CLIK) run on one "
+        "(they hold the GIL: two Python threads ran slower than one), and x ik_LM at T threads "
+        "compares with T x ik_LM's solutions/s on one thread at that batch size (perfect "
+        "scaling on T processes, an upper bound not measured)",
         f"- versions: {versions}, robkinet {rk.__version__}",
         *([f"- rows left out (--skip): {args.skip}"] if args.skip else []),
         "",
@@ -412,7 +407,11 @@ def header(args, arm: Arm, scn, fk_err: dict[str, float], n: int) -> list[str]:
 
 
 def table(rows: list[Row]) -> list[str]:
-    lm = {(r.threads, r.batch): r.per_second for r in rows if r.solver.startswith("rtb ik_LM")}
+    # ik_LM at T threads: T x its one-thread rate at that batch size (perfect scaling on T
+    # processes; it holds the GIL, so it was timed on one)
+    one = {r.batch: r.per_second for r in rows if r.solver.startswith("rtb ik_LM") and r.threads == 1}
+    lm = {(r.threads, r.batch): r.threads * one[r.batch] if r.batch in one else r.per_second
+          for r in rows if r.solver.startswith("rtb ik_LM")}
     out = ["| threads | batch | solver | success % | us/target min | us/target median | solutions/s "
            "| x ik_LM |", "|---:|---:|---|---:|---:|---:|---:|---:|"]
     for r in rows:
@@ -448,7 +447,8 @@ def bench(arm: Arm, args) -> tuple[str, list[Row], object]:
 
 def suite_table(results: dict[str, tuple[list[Row], object]]) -> list[str]:
     """One line per arm: DOF, its shipped sampler's training seconds (metrics.json), robkinet's
-    raw and refined success, and refined µs/target and × ik_LM at every (threads, batch)."""
+    raw and refined success, and refined µs/target and × ik_LM at every (threads, batch) (at T
+    threads against T × ik_LM's one-thread rate, as :func:`table`)."""
     from robkinet.pretrained import pretrained_dir
 
     keys = sorted({(r.threads, r.batch) for rows, _ in results.values() for r in rows})
@@ -462,9 +462,9 @@ def suite_table(results: dict[str, tuple[list[Row], object]]) -> list[str]:
         ref = [r.success for r in rows if r.solver == "robkinet refined"]
         cells = []
         for t, b in keys:
-            mine, lm = by.get((t, b, "robkinet refined")), by.get((t, b, "rtb ik_LM (C++)"))
-            cells.append(f"{mine.us_median:.0f}, {mine.per_second / lm.per_second:.2f}×"
-                         if mine and lm else "n/a")
+            mine, lm = by.get((t, b, "robkinet refined")), by.get((1, b, "rtb ik_LM (C++)"))
+            cells.append(f"{mine.us_median:.0f}, {mine.per_second / (t * lm.per_second):.2f}×"
+                         if mine and lm and lm.per_second else "n/a")  # as table() compares
         out.append(f"| {name} | {scn.robot.dof} | {summary['train_seconds']:.0f} | "
                    f"{100 * min(raw):.1f} | {100 * min(ref):.2f} | " + " | ".join(cells) + " |")
     return out

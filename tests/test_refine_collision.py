@@ -104,7 +104,7 @@ def test_refine_rejects_a_bad_clearance(scn, bad):
         refine(scn, torch.tensor([START], dtype=torch.float64), T, clearance=bad)
 
 
-def test_collision_scenarios_get_more_rounds_of_restarts(monkeypatch):
+def test_targets_every_restart_misses_get_more_rounds_of_restarts(monkeypatch):
     """Held-out targets 132 and 190, asked one at a time: every head and the first 16 restarts
     end colliding; the next round of restarts answers them."""
     from robkinet.methods import base
@@ -115,5 +115,5 @@ def test_collision_scenarios_get_more_rounds_of_restarts(monkeypatch):
     answers = [sampler.sample(T[i : i + 1], refine=True) for i in range(2)]
     assert all(bool(ok[0]) and bool(sampler.scenario.check(q, T[i : i + 1]).ok[0])
                for i, (q, ok) in enumerate(answers))
-    monkeypatch.setattr(base, "COLLISION_RESTART_ROUNDS", 1)
+    monkeypatch.setattr(base, "RESTART_ROUNDS", 1)
     assert not any(bool(sampler.sample(T[i : i + 1], refine=True)[1][0]) for i in range(2))

@@ -13,7 +13,7 @@ from ..errors import InvalidInputError
 from ..scenarios import Scenario
 from ..validation import check_count, check_device, check_poses
 
-__all__ = ["Sampler", "RESTARTS", "RESTART_ITERATIONS", "RESTART_SEED", "COLLISION_RESTART_ROUNDS"]
+__all__ = ["Sampler", "RESTARTS", "RESTART_ITERATIONS", "RESTART_SEED", "RESTART_ROUNDS", "restart_starts"]
 
 #: ``sample(refine=True)``: targets still failing after every head was refined get this many
 #: refinements from uniformly random starts, all at once (a numerical IK's restarts, only for
@@ -24,10 +24,18 @@ RESTARTS = 16
 RESTART_ITERATIONS = 50
 #: seed of those random starts (fixed: the same call gives the same answers)
 RESTART_SEED = 7_777
-#: rounds of :data:`RESTARTS` restarts, each from new random starts, for a scenario with a
-#: collision checker (a restart that reaches the pose may collide: on panda-shelf 16 starts miss
-#: targets that another 16 answer)
-COLLISION_RESTART_ROUNDS = 3
+#: rounds of :data:`RESTARTS` restarts, each from new random starts, for the targets every
+#: earlier round missed (on panda-shelf a restart that reaches the pose may collide: 16 starts
+#: miss targets that another 16 answer; Baxter's hardest held-out targets likewise)
+RESTART_ROUNDS = 3
+
+
+def restart_starts(scenario: Scenario, round_: int, like: torch.Tensor) -> torch.Tensor:
+    """The :data:`RESTARTS` starts of restart round ``round_``, ``(RESTARTS, out_dim)``: uniform
+    in ``scenario``'s output space, seeded by ``RESTART_SEED + round_``, in ``like``'s dtype and
+    device."""
+    g = torch.Generator().manual_seed(RESTART_SEED + round_)
+    return scenario.sample_configs(RESTARTS, g, like=like)
 
 
 class Sampler(ABC):
@@ -237,25 +245,25 @@ class Sampler(ABC):
 
     def _refine_from_restarts(self, targets, configs, ok) -> None:
         """In place: targets whose answer still fails get :data:`RESTARTS` refinements from
-        random starts (uniform in the output space, seeded by :data:`RESTART_SEED`) in one
-        batch; the first that passes is kept. A scenario with a collision checker gives the
-        targets still failing up to :data:`COLLISION_RESTART_ROUNDS` such rounds (round ``k``
-        seeded by ``RESTART_SEED + k``)."""
-        rounds = COLLISION_RESTART_ROUNDS if self.scenario.collision is not None else 1
-        for round_ in range(rounds):
+        random starts (uniform in the output space) in one batch, the first that passes kept;
+        those still failing get up to :data:`RESTART_ROUNDS` such rounds. The starts of round
+        ``k`` are :func:`restart_starts` ``(scenario, k, …)``, the same for every target, so a target's
+        answer does not depend on the rest of its batch."""
+        for round_ in range(RESTART_ROUNDS):
             idx = (~ok).nonzero().flatten()
             if idx.numel() == 0:
                 return
-            g = torch.Generator().manual_seed(RESTART_SEED + round_)
-            start = self.scenario.sample_configs(RESTARTS * len(idx), g, like=configs)
-            T = targets[idx].repeat(RESTARTS, 1, 1)  # restart r of target i at row r * m + i
+            m = len(idx)
+            # restart r of target i at row r * m + i
+            start = restart_starts(self.scenario, round_, configs).repeat_interleave(m, dim=0)
+            T = targets[idx].repeat(RESTARTS, 1, 1)
             q, passed = refinement.refine_answers(self.scenario, start, T,
                                                   torch.zeros(len(T), dtype=torch.bool, device=ok.device),
                                                   iterations=RESTART_ITERATIONS)
-            passed = passed.view(RESTARTS, len(idx))
+            passed = passed.view(RESTARTS, m)
             first = passed.double().argmax(0)  # the first restart that passed (0 when none did)
             found = passed.any(0)
-            best = q.view(RESTARTS, len(idx), -1)[first, torch.arange(len(idx))]
+            best = q.view(RESTARTS, m, -1)[first, torch.arange(m)]
             configs[idx[found]] = best[found]
             ok[idx[found]] = True
 

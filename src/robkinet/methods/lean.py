@@ -44,7 +44,8 @@ import torch
 
 from .. import refine as refinement
 from ..nn import BoundedHead, ConfigNet
-from .base import RESTART_ITERATIONS, RESTART_SEED, RESTARTS
+from . import base
+from .base import RESTART_ITERATIONS
 
 __all__ = ["ENV", "Plan", "available", "disabled", "enabled", "plan", "calls"]
 
@@ -337,14 +338,15 @@ class Plan:
                          self.branch_w)
 
     def starts(self, npdt) -> np.ndarray:
-        """The restarts' :data:`RESTARTS` seeded uniform starts in the answers' dtype (as
-        float64 values), as ``Sampler._refine_from_restarts`` draws them."""
-        if npdt not in self._starts:
+        """Every restart round's starts, round after round (:func:`~robkinet.methods.base.restart_starts`), in
+        the answers' dtype (as float64 values): ``(RESTART_ROUNDS * RESTARTS, out_dim)``."""
+        key = (npdt, base.RESTART_ROUNDS)
+        if key not in self._starts:
             like = torch.from_numpy(np.empty((0, self.out_dim), dtype=npdt))
-            g = torch.Generator().manual_seed(RESTART_SEED)
-            s = self.scenario.sample_configs(RESTARTS, g, like=like).numpy()
-            self._starts[npdt] = np.ascontiguousarray(s, dtype=np.float64)
-        return self._starts[npdt]
+            s = torch.cat([base.restart_starts(self.scenario, k, like)
+                           for k in range(base.RESTART_ROUNDS)])
+            self._starts[key] = np.ascontiguousarray(s.numpy(), dtype=np.float64)
+        return self._starts[key]
 
     def propose(self, a: np.ndarray) -> np.ndarray:
         """Every head's answer ``(heads, out_dim)`` for the target ``a (4, 4)``, in ``a``'s
