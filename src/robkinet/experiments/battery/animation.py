@@ -148,6 +148,11 @@ def draw_frame(ax, frame: Frame, robot, pack, bolts: np.ndarray, ok: dict[int, b
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
     ax.clear()
+    lo, hi = view  # fixed limits, set first: no autoscaling to the drawn solids
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_zlim(lo[2], hi[2])
+    ax.set_autoscale_on(False)
     ws = pack.workstation
     ps = pack_shapes(pack.T_world_pack.numpy(), ws.pack_size, ws.pack_center, pack.top, bolts)
     state = [(_DONE if ok.get(i, True) else _FAILED) if i in frame.shown else COLORS["head"]
@@ -166,14 +171,10 @@ def draw_frame(ax, frame: Frame, robot, pack, bolts: np.ndarray, ok: dict[int, b
             ls="--", zorder=1)
     polys, colors = _solids(items)
     ax.add_collection3d(Poly3DCollection(polys, facecolors=colors, edgecolors=colors,
-                                         linewidths=0.2, zorder=2))
+                                         linewidths=0.2, zorder=2), autolim=False)
     p = np.stack([h.center for h in ps.heads])
     ax.scatter(p[:, 0], p[:, 1], p[:, 2] + 0.01, c=[tuple(v / 255 for v in c) for c in state],
                s=10, depthshade=False, zorder=3)
-    lo, hi = view
-    ax.set_xlim(lo[0], hi[0])
-    ax.set_ylim(lo[1], hi[1])
-    ax.set_zlim(lo[2], hi[2])
     ax.set_box_aspect(tuple(hi - lo), zoom=1.45)
     ax.view_init(elev=30, azim=-58)
     ax.set_axis_off()
