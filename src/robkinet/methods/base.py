@@ -162,8 +162,8 @@ class Sampler(ABC):
         ``refine=True`` polishes every answer with a few Levenberg–Marquardt steps
         (:func:`robkinet.refine.refine`) before the check; a multi-head network's target whose
         refined answer still fails has its other heads refined in turn, best first, until one
-        passes, and a target that still fails then gets up to :data:`RESTARTS` refinements
-        from random starts.
+        passes, and a target that still fails then gets up to :data:`RESTART_ROUNDS` rounds of
+        :data:`RESTARTS` refinements from random starts.
 
         With ``attempts=1`` a faster route may answer instead (:meth:`_sample_fast`; a network
         sampler's is :mod:`robkinet.methods.lean`), with the same answers to rounding.
