@@ -42,7 +42,6 @@ import math
 import os
 import statistics
 import sys
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -262,10 +261,9 @@ def clik(arm: PinArm, rng: np.random.Generator, iterations: int, starts: int, ep
     clipped into the limits; a new uniform start after ``iterations``, at most ``starts``."""
     import pinocchio as pin
 
-    model, fid = arm.model, arm.frame
+    model, data, fid = arm.model, arm.data, arm.frame
     lo, hi = model.lowerPositionLimit, model.upperPositionLimit
     damp = damping * np.eye(6)
-    local = threading.local()  # Pinocchio's Data is per thread
 
     bounded = np.ones(model.nq, dtype=bool)  # continuous joints' (cos, sin) are not clipped
     bounded[arm.index[arm.turn]] = bounded[arm.index[arm.turn] + 1] = False
@@ -273,9 +271,6 @@ def clik(arm: PinArm, rng: np.random.Generator, iterations: int, starts: int, ep
     free = ~arm.turn
 
     def solve(T: np.ndarray) -> np.ndarray:
-        data = getattr(local, "data", None)
-        if data is None:
-            data = local.data = model.createData()
         goal = pin.SE3(T)
         for _ in range(starts):
             x = rng.random(len(arm.index))

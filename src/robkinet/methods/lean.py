@@ -255,6 +255,18 @@ class Plan:
         defaults = inspect.signature(refinement.refine).parameters
         self.lm_options = tuple(defaults[n].default for n in
                                 ("iterations", "damping", "position_tol", "rotation_tol"))
+        # -- the batch kernels' constant arguments, made once: the check's after the chain
+        # (the arm's chain and limits, DH table and mount, the limits, region, tolerances, loss
+        # weights, branch weight) and the refinement's
+        self.base_ur = spec.kind == "base-ur"
+        if self.base_ur:
+            arm = (self.arm, self.a_lo, self.a_hi, self.dh, self.mount)
+        else:  # unused by the joints' check: placeholders of the same types
+            arm = (self.chain, self.lo, self.hi, _NO_DH, _NO_MOUNT)
+        self.check_consts = (*arm, self.lo, self.hi, self.region, self.ptol, self.rtol, self.w,
+                             self.branch_w)
+        self.lm_consts = (self.c_lo, self.c_hi, self.turn, self.rot, *self.lm_options,
+                          RESTART_ITERATIONS)
 
     def current(self, net) -> bool:
         """Whether ``net`` is the network this plan was built from, with the same parameter
@@ -296,12 +308,8 @@ class Plan:
         Q = np.empty((n, self.out_dim))
         ok = np.empty(n, dtype=np.bool_)
         how = np.empty(n, dtype=np.int64)
-        in_lo, in_hi = self.inward64[npdt]
-        default, damping, ptol, rtol = self.lm_options
-        base_ur, check = self.check_args()
-        rest = (base_ur, bool(refine), npdt is np.float32, in_lo, in_hi, self.chain, *check,
-                self.c_lo, self.c_hi, self.turn, self.rot, default, damping, ptol, rtol,
-                RESTART_ITERATIONS, Q, ok, how)
+        rest = (self.base_ur, bool(refine), npdt is np.float32, *self.inward64[npdt], self.chain,
+                *self.check_consts, *self.lm_consts, Q, ok, how)
         starts = self.starts(npdt)
         parts = _split(n, torch.get_num_threads())
         if len(parts) == 1:
@@ -311,7 +319,7 @@ class Plan:
                       for a, b in parts]:
                 f.result()
         calls["lean"] += n
-        calls["restarts"] += int((how[ok] == 2).sum() + (~ok).sum()) if refine else 0
+        calls["restarts"] += int(((how == 2) | ~ok).sum()) if refine else 0
         return Q, ok
 
     def rank(self, cand: torch.Tensor, targets: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -321,21 +329,8 @@ class Plan:
         T = np.ascontiguousarray(targets.detach().numpy(), dtype=np.float64)
         order = np.empty(C.shape[:2], dtype=np.int64)
         ok = np.empty(C.shape[:2], dtype=np.bool_)
-        base_ur, check = self.check_args()
-        self.k.rank_batch(C, T, base_ur, self.chain, *check, order, ok)
+        self.k.rank_batch(C, T, self.base_ur, self.chain, *self.check_consts, order, ok)
         return torch.from_numpy(order), torch.from_numpy(ok)
-
-    def check_args(self) -> tuple[bool, tuple]:
-        """``(base_ur, the check's constants)`` as the batch kernels take them (after the
-        chain): the arm's chain and limits, DH table and mount, the limits, region,
-        tolerances, loss weights and branch weight."""
-        base_ur = self.spec.kind == "base-ur"
-        if base_ur:
-            arm = (self.arm, self.a_lo, self.a_hi, self.dh, self.mount)
-        else:  # unused by the joints' check: placeholders of the same types
-            arm = (self.chain, self.lo, self.hi, _NO_DH, _NO_MOUNT)
-        return base_ur, (*arm, self.lo, self.hi, self.region, self.ptol, self.rtol, self.w,
-                         self.branch_w)
 
     def starts(self, npdt) -> np.ndarray:
         """Every restart round's starts, round after round (:func:`~robkinet.methods.base.restart_starts`), in
