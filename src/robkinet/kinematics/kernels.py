@@ -751,55 +751,66 @@ def _refined(c, res_row, T, base_ur, f32, in_lo, in_hi, chain, arm, arm_lo, arm_
 
 
 @_jit(nogil=True)
-def answer_batch(C, T, starts, first, last, base_ur, refine, f32, in_lo, in_hi, chain, arm,
+def answer_batch(C, T, starts, first, last, span, base_ur, refine, f32, in_lo, in_hi, chain, arm,
                  arm_lo, arm_hi, dh, mount, lo, hi, region, ptol, rtol, w, branch_weight, c_lo,
                  c_hi, turn, rotation, iterations, damping, lm_ptol, lm_rtol, restart_iterations,
-                 Q, ok, how):
+                 Q, ok, which):
     """``Sampler.sample(targets, refine=refine)`` for targets ``first … last - 1`` of a batch,
     each on its own: ``C (n, heads, d)`` every head's answer (float64 values of the answers'
-    dtype, inside ``in_lo``/``in_hi``), ``T (n, 4, 4)`` the targets; the best-ranked head is
-    kept or, with ``refine``, refined, then the other heads best first, then the ``starts
-    (r, d)`` with ``restart_iterations`` steps each, the first that passes kept. Writes
-    ``Q (n, d)``, ``ok (n,)`` and ``how (n,)``: 0 a head as proposed, 1 a refined head, 2 a
-    restart, -1 none passed. Releases the GIL: threads may run disjoint ranges."""
+    dtype, inside ``in_lo``/``in_hi``), ``T (n, 4, 4)`` the targets.
+
+    A target's candidates, in order: ``k < heads`` its heads ranked best first (with
+    ``refine``: refined, the best one kept as proposed where it passes and its refinement does
+    not; without: only ``k = 0``, the best head as proposed), then ``k = heads + r`` the
+    ``starts (r, d)`` refined with ``restart_iterations`` steps. The first candidate of
+    ``span[i, 0] <= k < span[i, 1]`` that passes the check is kept: ``Q[i]``, ``ok[i]`` and
+    ``which[i] = k``; where none passes, ``which[i] = -1`` and ``Q[i]`` is the best head's
+    refinement (with ``refine`` and ``span[i, 0] == 0``) or the best head as proposed. (A
+    caller resumes a target after candidate ``k`` with ``span[i, 0] = k + 1``.) Releases the
+    GIL: threads may run disjoint ranges."""
     h, d = C.shape[1], C.shape[2]
     order = np.empty(h, dtype=np.int64)
     ref = np.empty(d)
+    n_cand = h + starts.shape[0] if refine else 1
     for i in range(first, last):
         Tt = T[i]
+        begin, end = span[i, 0], min(span[i, 1], n_cand)
         res = _check_rows(base_ur, C[i], Tt, chain, arm, arm_lo, arm_hi, dh, mount, lo, hi,
                           region, ptol, rtol, w, branch_weight)
         _scores_order(res, order)
         b = order[0]
-        passed = res[b, 0] != 0
+        passed = False
         Q[i, :] = C[i, b]
-        how[i] = 0 if passed else -1
-        if refine:
-            for k in range(h):
-                j = order[k]
-                if k > 0 and passed:
-                    break
-                if _refined(C[i, j], res[j], Tt, base_ur, f32, in_lo, in_hi, chain, arm, arm_lo,
-                            arm_hi, dh, mount, lo, hi, region, ptol, rtol, w, branch_weight, c_lo,
-                            c_hi, turn, rotation, iterations, damping, lm_ptol, lm_rtol, ref):
-                    Q[i, :] = ref  # the best head's refinement replaces it (an original
-                    passed = True  # that passed is kept only where its refinement fails)
-                    how[i] = 1
-                    break
-                if k == 0 and not passed:
+        which[i] = -1
+        k = begin
+        while k < min(end, h) and not passed:
+            j = order[k]
+            if not refine:  # k == 0: the best head as proposed
+                passed = res[b, 0] != 0
+            elif _refined(C[i, j], res[j], Tt, base_ur, f32, in_lo, in_hi, chain, arm, arm_lo,
+                          arm_hi, dh, mount, lo, hi, region, ptol, rtol, w, branch_weight, c_lo,
+                          c_hi, turn, rotation, iterations, damping, lm_ptol, lm_rtol, ref):
+                Q[i, :] = ref  # the refinement replaces the proposal (an original that
+                passed = True  # passed is kept only where its refinement fails)
+            elif k == 0:
+                passed = res[b, 0] != 0
+                if not passed:
                     Q[i, :] = ref
-            if not passed:
-                rs = _check_rows(base_ur, starts, Tt, chain, arm, arm_lo, arm_hi, dh, mount, lo,
-                                 hi, region, ptol, rtol, w, branch_weight)
-                for r in range(starts.shape[0]):
-                    if _refined(starts[r], rs[r], Tt, base_ur, f32, in_lo, in_hi, chain, arm,
-                                arm_lo, arm_hi, dh, mount, lo, hi, region, ptol, rtol, w,
-                                branch_weight, c_lo, c_hi, turn, rotation, restart_iterations,
-                                damping, lm_ptol, lm_rtol, ref):
-                        Q[i, :] = ref
-                        passed = True
-                        how[i] = 2
-                        break
+            if passed:
+                which[i] = k
+            k += 1
+        if not passed and end > h:
+            rs = _check_rows(base_ur, starts, Tt, chain, arm, arm_lo, arm_hi, dh, mount, lo,
+                             hi, region, ptol, rtol, w, branch_weight)
+            for r in range(max(k, h) - h, end - h):
+                if _refined(starts[r], rs[r], Tt, base_ur, f32, in_lo, in_hi, chain, arm,
+                            arm_lo, arm_hi, dh, mount, lo, hi, region, ptol, rtol, w,
+                            branch_weight, c_lo, c_hi, turn, rotation, restart_iterations,
+                            damping, lm_ptol, lm_rtol, ref):
+                    Q[i, :] = ref
+                    passed = True
+                    which[i] = h + r
+                    break
         ok[i] = passed
 
 

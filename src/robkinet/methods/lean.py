@@ -281,8 +281,8 @@ class Plan:
         if a is None:
             return None
         cand = self.propose(a)  # (heads, out_dim) in the targets' dtype
-        Q, ok = self.answer(cand[None].astype(np.float64), a[None].astype(np.float64),
-                            cand.dtype.type, refine)
+        Q, ok, _ = self.answer(cand[None].astype(np.float64), a[None].astype(np.float64),
+                               cand.dtype.type, refine)
         return torch.from_numpy(Q.astype(cand.dtype)), torch.from_numpy(ok)
 
     def answer_batch(self, cand: torch.Tensor, targets: torch.Tensor, refine: bool = False
@@ -296,20 +296,32 @@ class Plan:
         npdt = np.float32 if cand.dtype == torch.float32 else np.float64
         C = np.ascontiguousarray(cand.detach().numpy(), dtype=np.float64)
         T = np.ascontiguousarray(targets.detach().numpy(), dtype=np.float64)
-        Q, ok = self.answer(C, T, npdt, refine)
+        Q, ok, _ = self.answer(C, T, npdt, refine)
         return torch.from_numpy(Q.astype(npdt)), torch.from_numpy(ok)
 
-    def answer(self, C: np.ndarray, T: np.ndarray, npdt, refine: bool
-               ) -> tuple[np.ndarray, np.ndarray]:
-        """The kernels' answers ``(Q (n, out_dim) float64, ok (n,))`` for every head's answers
-        ``C (n, heads, out_dim)`` (float64 values of the answers' dtype ``npdt``) and targets
-        ``T (n, 4, 4)`` (float64, C-contiguous)."""
+    @property
+    def candidates(self) -> int:
+        """Candidates per target with ``refine`` (:func:`~robkinet.kinematics.kernels.answer_batch`):
+        the heads, then every restart round's starts."""
+        return self.heads + base.RESTART_ROUNDS * base.RESTARTS
+
+    def answer(self, C: np.ndarray, T: np.ndarray, npdt, refine: bool,
+               span: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The kernels' answers ``(Q (n, out_dim) float64, ok (n,), which (n,))`` for every
+        head's answers ``C (n, heads, out_dim)`` (float64 values of the answers' dtype
+        ``npdt``) and targets ``T (n, 4, 4)`` (float64, C-contiguous): each target's first
+        candidate that passes the check (``which``: its index, -1 for none) among those of
+        ``span (n, 2)`` ``[begin, end)`` (default: all of them; see
+        :func:`~robkinet.kinematics.kernels.answer_batch`)."""
         n = C.shape[0]
         Q = np.empty((n, self.out_dim))
         ok = np.empty(n, dtype=np.bool_)
-        how = np.empty(n, dtype=np.int64)
-        rest = (self.base_ur, bool(refine), npdt is np.float32, *self.inward64[npdt], self.chain,
-                *self.check_consts, *self.lm_consts, Q, ok, how)
+        which = np.empty(n, dtype=np.int64)
+        if span is None:
+            span = np.empty((n, 2), dtype=np.int64)
+            span[:, 0], span[:, 1] = 0, self.candidates
+        rest = (span, self.base_ur, bool(refine), npdt is np.float32, *self.inward64[npdt],
+                self.chain, *self.check_consts, *self.lm_consts, Q, ok, which)
         starts = self.starts(npdt)
         parts = _split(n, torch.get_num_threads())
         if len(parts) == 1:
@@ -319,8 +331,8 @@ class Plan:
                       for a, b in parts]:
                 f.result()
         calls["lean"] += n
-        calls["restarts"] += int(((how == 2) | ~ok).sum()) if refine else 0
-        return Q, ok
+        calls["restarts"] += int(((which >= self.heads) | ~ok).sum()) if refine else 0
+        return Q, ok, which
 
     def rank(self, cand: torch.Tensor, targets: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``Sampler.rank`` of CPU answers ``cand (n, k, out_dim)`` for ``targets (n, 4, 4)``
