@@ -190,3 +190,25 @@ def test_a_run_directory_of_another_config_is_refused(tmp_path):
     (run / "config.json").write_text(json.dumps({"config": cfg.replace(n_eval=99).to_dict()}))
     with pytest.raises(RunDirectoryError, match="another config \\(differs in: n_eval\\)"):
         trained_run(cfg, tmp_path)
+
+
+def test_a_run_may_stop_past_its_drp_threshold_and_resumes_there(tmp_path):
+    """``trained_run(stop_at_drp, past)``: ``past`` epochs after the first epoch at the
+    threshold (here the untrained epoch 0), never past the cap; a second call trains nothing."""
+    cfg = base_config("planar2", "robkinet", BUDGETS["smoke"]).replace(epochs=10)
+    _, history = trained_run(cfg, tmp_path, progress=False, stop_at_drp=-1.0, past=2)
+    assert [h["epoch"] for h in history] == [0, 1, 2]
+    run = run_dir(tmp_path, cfg)
+    assert not (run / "model.ckpt").exists()
+    stamp = (run / "metrics.json").stat().st_mtime_ns
+    sampler, again = trained_run(cfg, tmp_path, progress=False, stop_at_drp=-1.0, past=2)
+    assert sampler is None and again == history and (run / "metrics.json").stat().st_mtime_ns == stamp
+    short = cfg.replace(epochs=3)
+    _, capped = trained_run(short, tmp_path / "b", progress=False, stop_at_drp=-1.0, past=50)
+    assert capped[-1]["epoch"] == 3 and (run_dir(tmp_path / "b", short) / "model.ckpt").exists()
+
+
+def test_full_budget_caps_planar2_at_1000_epochs_and_table1_stops_past_98():
+    full = BUDGETS["full"]
+    assert all(full.cap("planar2", m) == 1000 for m in TRAINABLE)
+    assert full.past_98_epochs == 10 and BUDGETS["smoke"].past_98_epochs is None

@@ -1,6 +1,7 @@
 """The Ray Tune search: the paper's grid, a smoke search end to end, crashes and resume."""
 
 import csv
+import dataclasses
 import json
 import os
 import signal
@@ -61,9 +62,13 @@ def test_paper_space_has_the_papers_counts():
     assert {c.hidden for c in configs} == set(PAPER_SPACE.structures)
     assert {c.lr for c in configs} == set(PAPER_SPACE.lrs)
     assert {c.batch_size for c in configs} == set(PAPER_SPACE.batch_sizes)
-    # every method's trials run as long as the longest cap (DDPG's 500), so none is cut short
-    assert BUDGETS["full"].search_epochs("planar2") == 500 == spec["epochs_per_trial"]
-    assert all(c.threads == 1 and c.epochs == 500 for c in configs)
+    # every method's trials train the first 100 epochs of the 1,000-epoch cap's schedule
+    full = BUDGETS["full"]
+    assert all(full.cap("planar2", m) == 1000 for m in TRAINABLE)
+    assert full.search_schedule("planar2") == 1000 == spec["schedule_epochs"]
+    assert full.search_epochs("planar2") == 100 == spec["epochs_per_trial"]
+    assert spec["grace_epochs"] == full.tune_epochs
+    assert all(c.threads == 1 and c.epochs == 1000 for c in configs)
     assert search_spec("planar2", "ann", "full", overrides={"epochs": 7})["epochs_per_trial"] == 7
     assert SPACES["full"] is PAPER_SPACE and SPACES["smoke"].shape == (1, 2, 2)
 
@@ -232,6 +237,22 @@ def test_a_crashing_trial_is_recorded_and_the_others_complete(ray_session, tmp_p
         assert name in _table(tmp_path / "tune")[0]
     assert load_config(tmp_path / "tune" / BEST) == res.best
     assert "lr: expected > 0" in (tmp_path / "tune" / "trials.md").read_text()
+
+
+def test_a_trial_trains_the_first_epochs_of_the_caps_schedule(ray_session, tmp_path, monkeypatch):
+    """With ``trial_epochs`` below the cap a trial stops there (complete, no model.ckpt) on the
+    cap's learning-rate schedule, and best.json keeps the cap's epochs."""
+    monkeypatch.setitem(BUDGETS, "smoke", dataclasses.replace(BUDGETS["smoke"], trial_epochs=2))
+    space = SearchSpace(structures=((16,),), lrs=(1e-3,), batch_sizes=(256,))
+    res = run_search("planar2", "robkinet", "smoke", tmp_path / "tune", space=space, progress=False)
+    (row,) = res.rows
+    assert res.complete and row["status"] == "complete" and row["epochs"] == 2
+    spec = json.loads((tmp_path / "tune" / SEARCH).read_text())
+    assert (spec["epochs_per_trial"], spec["schedule_epochs"]) == (2, 3) and res.best.epochs == 3
+    run = tmp_path / "tune" / "runs" / row["trial"]
+    assert not (run / "model.ckpt").exists()
+    assert [h["epoch"] for h in json.loads((run / "metrics.json").read_text())["history"]] == [0, 1, 2]
+    assert "up to 2 epochs (the first of a 3-epoch schedule)" in (tmp_path / "tune" / "trials.md").read_text()
 
 
 def test_interrupted_search_resumes_from_out(ray_session, tmp_path):

@@ -41,6 +41,12 @@ class Budget:
     method_epochs: dict[str, int] = field(default_factory=dict)
     #: per-scenario caps replacing both (the same for every method of that scenario)
     scenario_epochs: dict[str, int] = field(default_factory=dict)
+    #: epochs a Ray Tune trial trains at most (ASHA's ``max_t``), the first ones of the cap's
+    #: learning-rate schedule (the same for every method); None: the whole schedule
+    trial_epochs: int | None = None
+    #: Table 1: seed 0 stops this many epochs past its first epoch at 98 % DRP (its final DRP is
+    #: read there; a seed that never reaches 98 % trains to the cap); None: seed 0 trains to the cap
+    past_98_epochs: int | None = None
 
     def cap(self, scenario: str, method: str) -> int:
         """Training epochs of ``method`` on ``scenario`` (any registered method: one that is
@@ -49,13 +55,20 @@ class Budget:
             return self.scenario_epochs[scenario]
         return self.method_epochs.get(method, self.epochs)
 
-    def search_epochs(self, scenario: str) -> int:
-        """Epochs of every Ray Tune trial on ``scenario`` (ASHA's ``max_t``): the longest cap of
-        any trainable method, the same for all of them, so no method's trial is shorter than its
-        own cap (planar2 at ``full``: 500, DDPG's)."""
+    def search_schedule(self, scenario: str) -> int:
+        """The ``epochs`` of every Ray Tune trial's config on ``scenario`` (the length of its
+        learning-rate schedule): the longest cap of any trainable method, the same for all of
+        them (at ``full`` every method's cap: planar2 1,000, AMMR 150)."""
         from ..methods import TRAINABLE
 
         return max(self.cap(scenario, m) for m in TRAINABLE)
+
+    def search_epochs(self, scenario: str) -> int:
+        """Epochs every Ray Tune trial on ``scenario`` trains at most (ASHA's ``max_t``): the
+        first :attr:`trial_epochs` of :meth:`search_schedule`, the same for every method
+        (planar2 at ``full``: 100 of 1,000), so a trial's epochs are those of a Table 1 run."""
+        schedule = self.search_schedule(scenario)
+        return schedule if self.trial_epochs is None else min(self.trial_epochs, schedule)
 
 
 BUDGETS = {
@@ -65,9 +78,16 @@ BUDGETS = {
     "full": Budget("full", epochs=300, method_epochs={"ddpg": 500}, n_train=30_000,
                    n_eval=2000, n_test=2000, hidden=(256, 256, 256), lrs=(3e-4, 1e-3, 3e-3),
                    batch_sizes=(128, 256, 512), tune_epochs=10,
-                   # the AMMR scenarios cost 3-10x more per epoch; on a 2-core machine every
-                   # method is capped at 150 epochs there (paper: DDPG needed 6,005 / 29,122)
-                   scenario_epochs={"ammr-dc": 150, "ammr-wbc": 150}),
+                   # planar2: 1,000 epochs for every method, like the paper's "over 1000 epochs",
+                   # so "not reached" is measured, not capped. The AMMR scenarios cost 3-10x more
+                   # per epoch; on a 2-core machine every method is capped at 150 epochs there
+                   # (paper: DDPG needed 6,005 / 29,122)
+                   scenario_epochs={"planar2": 1000, "ammr-dc": 150, "ammr-wbc": 150},
+                   # a Ray Tune trial: the first 100 epochs of the 1,000-epoch schedule (one core
+                   # runs a 144-trial search of full-length trials in days, not hours)
+                   trial_epochs=100,
+                   # Table 1: seed 0 stops 10 epochs past 98 % DRP, not at the 1,000-epoch cap
+                   past_98_epochs=10),
 }
 
 

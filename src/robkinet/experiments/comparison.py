@@ -138,31 +138,41 @@ def run_dir(out: Path, cfg: TrainConfig) -> Path:
 
 
 def trained_run(cfg: TrainConfig, out: Path, progress: bool = True,
-                stop_at_drp: float | None = None):
+                stop_at_drp: float | None = None, past: int = 0):
     """``cfg`` trained in :func:`run_dir`: loaded if finished, resumed if interrupted.
 
-    With ``stop_at_drp`` the run may end at the first epoch reaching that DRP (it stays
-    resumable); otherwise it trains to the budget's cap. A run directory holding another
-    config is refused."""
+    With ``stop_at_drp`` the run may end ``past`` epochs after the first epoch reaching that
+    DRP (it stays resumable; at the cap at the latest); otherwise it trains to the budget's
+    cap. A run directory holding another config is refused."""
     run = run_dir(out, cfg)
     saved = load_config(run / CONFIG) if (run / CONFIG).exists() else cfg
     if saved != cfg:
         diff = ", ".join(k for k, v in cfg.to_dict().items() if saved.to_dict()[k] != v)
         raise RunDirectoryError(f"{run} was trained with another config (differs in: {diff}); "
                                 "delete it or choose another --out")
-    if (run / MODEL).exists() or (stop_at_drp is not None and _reached(run, stop_at_drp)):
-        history = json.loads((run / METRICS).read_text())["history"]
+    history = json.loads((run / METRICS).read_text())["history"] if (run / METRICS).exists() else []
+    stop = _stop_epoch(history, stop_at_drp, past, cfg.epochs)
+    if (run / MODEL).exists() or (stop is not None and history[-1]["epoch"] >= stop):
         return (load_run(run) if (run / MODEL).exists() else None), history
-    sampler = make_sampler(cfg.method)
-    history = fit(sampler, make_scenario(cfg.scenario), cfg, out_dir=run,
-                  resume=(run / CHECKPOINT).exists(), progress=progress, stop_at_drp=stop_at_drp)
+    sampler, scn = make_sampler(cfg.method), make_scenario(cfg.scenario)
+    if stop is None:
+        history = fit(sampler, scn, cfg, out_dir=run, resume=(run / CHECKPOINT).exists(),
+                      progress=progress, stop_at_drp=stop_at_drp)
+        stop = _stop_epoch(history, stop_at_drp, past, cfg.epochs)
+    if stop is not None and history[-1]["epoch"] < stop:  # the epochs past the threshold
+        sampler = make_sampler(cfg.method)
+        history = fit(sampler, scn, cfg, out_dir=run, resume=True, progress=progress,
+                      stop_after=stop)
     return sampler, history
 
 
-def _reached(run: Path, threshold: float) -> bool:
-    if not (run / METRICS).exists():
-        return False
-    return any(r["drp"] >= threshold for r in json.loads((run / METRICS).read_text())["history"])
+def _stop_epoch(history: list[dict], threshold: float | None, past: int, cap: int) -> int | None:
+    """The epoch a run stopping ``past`` epochs after reaching ``threshold`` DRP ends at (at
+    most ``cap``); None without ``threshold`` or while ``history`` has not reached it."""
+    if threshold is None:
+        return None
+    first = next((r["epoch"] for r in history if r["drp"] >= threshold), None)
+    return None if first is None else min(first + past, cap)
 
 
 def _configs(scn_name: str, methods, b: Budget, out: Path, select: str,
@@ -177,15 +187,17 @@ def table1(scn_name: str, seeds: int, b: Budget, out: Path, progress: bool = Tru
     """Epochs (and steps, samples, seconds) to 98 % DRP per trainable method, mean over seeds,
     each method trained with its winner by ``epochs98`` (built-in grid, or ``from_tune``).
 
-    With ``skip_after_miss`` a method whose seed 0 did not reach 98 % DRP within its cap does
-    not train its other seeds (its mean is undefined whatever they do); those seeds are listed
-    as skipped. Seeds already trained are always used."""
+    Seed 0 trains to the cap, or, when the budget sets ``past_98_epochs``, until that many
+    epochs past its first epoch at 98 % DRP (its final DRP is read there); the other seeds
+    stop at their first epoch at 98 % DRP. With ``skip_after_miss`` a method whose seed 0 did
+    not reach 98 % DRP within its cap does not train its other seeds (its mean is undefined
+    whatever they do); those seeds are listed as skipped. Seeds already trained are always
+    used."""
     seeds = check_count(seeds, "seeds", minimum=1)
     configs = _configs(scn_name, TRAINABLE, b, out, SELECT["table1"], from_tune)
     rows = []
     for method in TRAINABLE:
         cfg, tuning = configs[method]
-        # seed 0 trains to the cap; the others stop once they reach 98 % DRP
         per, skipped = [], []
         for s in range(seeds):
             if (s > 0 and skip_after_miss and per[0]["epochs_to_98_drp"] is None
@@ -193,7 +205,7 @@ def table1(scn_name: str, seeds: int, b: Budget, out: Path, progress: bool = Tru
                 skipped.append(s)
                 continue
             per.append(summarize(trained_run(cfg.replace(seed=s), out, progress,
-                                             stop_at_drp=None if s == 0 else 0.98)[1]))
+                                             **_seed_stop(s, b))[1]))
         trained = iter(per)
         # per seed, in seed order (None: not reached, or not run when listed in seeds_skipped)
         e = [None if s in skipped else next(trained)["epochs_to_98_drp"] for s in range(seeds)]
@@ -211,6 +223,7 @@ def table1(scn_name: str, seeds: int, b: Budget, out: Path, progress: bool = Tru
             "seconds_to_98_drp": mean("seconds_to_98_drp"),
             "final_drp_seed0": per[0]["final_drp"],
             "epochs_trained": [p["final_epoch"] for p in per],
+            "seed0_past_98_epochs": b.past_98_epochs,
             "seeds_skipped": skipped, "tuning": tuning,
             "paper_epochs": PAPER["table1"].get(scn_name, {}).get(method),
         })
@@ -218,6 +231,16 @@ def table1(scn_name: str, seeds: int, b: Budget, out: Path, progress: bool = Tru
     for r in rows:
         r["factor_vs_ddpg"] = optimisation_factor(ddpg, r["epochs_to_98_drp"]["mean"])
     return rows
+
+
+def _seed_stop(seed: int, b: Budget) -> dict:
+    """:func:`trained_run`'s stopping rule of a Table 1 seed: the others stop at 98 % DRP; seed
+    0 to the cap, or ``b.past_98_epochs`` past its first epoch at 98 % DRP."""
+    if seed > 0:
+        return {"stop_at_drp": 0.98}
+    if b.past_98_epochs is None:
+        return {"stop_at_drp": None}
+    return {"stop_at_drp": 0.98, "past": b.past_98_epochs}
 
 
 def table2(scn_name: str, b: Budget, out: Path, progress: bool = True,

@@ -6,7 +6,9 @@ early. Ray starts locally with this machine's CPUs, or joins a running cluster (
 
 The budget is equal for every trainable method: the same number of trials (by default the
 shared grid's size, 144 at ``full``), the same shared points and the same trial length
-(:meth:`~robkinet.experiments.budgets.Budget.search_epochs`). A method with knobs of its own
+(:meth:`~robkinet.experiments.budgets.Budget.search_epochs`: at ``full`` on planar2 the first
+100 epochs of the 1,000-epoch cap's learning-rate schedule, so a trial trains exactly the
+first epochs of the Table 1 run of its configuration). A method with knobs of its own
 (DDPG: exploration noise, soft-update rate; ``budgets.METHOD_KNOBS``) draws each trial's
 combination of them with the point, from its larger grid.
 
@@ -163,11 +165,13 @@ def search_spec(scenario: str, method: str, budget: str = "smoke", *, num_sample
     """The search's full description (saved as ``search.json``); checks every name first.
 
     Each trial trains ``base`` (the comparison's config for this budget with 1 torch thread,
-    no gradient PCA, ``budget.search_epochs(scenario)`` epochs, the same for every method, and
-    ``overrides``) with one point's ``hidden``, ``lr``, ``batch_size`` and the method's knobs,
-    unless ASHA stops it. ``trials`` (``num_samples``, default the shared grid's size) is the
-    same for every method; ASHA ranks trials at its rungs by ``asha_metric``: the last DRP, or
-    the accuracy when ``metric`` is ``accuracy``.
+    no gradient PCA, ``budget.search_schedule(scenario)`` epochs, the same for every method,
+    and ``overrides``) with one point's ``hidden``, ``lr``, ``batch_size`` and the method's
+    knobs for its first ``epochs_per_trial`` epochs (``budget.trial_epochs``, at most
+    ``base.epochs``; all of them when it is None), unless ASHA stops it sooner. ``trials``
+    (``num_samples``, default the shared grid's size) is the same for every method; ASHA ranks
+    trials at its rungs by ``asha_metric``: the last DRP, or the accuracy when ``metric`` is
+    ``accuracy``.
     """
     from ..methods import TRAINABLE
     from ..scenarios import scenario as make_scenario
@@ -180,12 +184,13 @@ def search_spec(scenario: str, method: str, budget: str = "smoke", *, num_sample
     b = get_budget(budget)
     space = space if space is not None else SPACES[b.name]
     base = base_config(scenario, method, b).replace(
-        **{"epochs": b.search_epochs(scenario), "threads": 1, "grad_pca": 0, **(overrides or {})})
+        **{"epochs": b.search_schedule(scenario), "threads": 1, "grad_pca": 0, **(overrides or {})})
+    per_trial = base.epochs if b.trial_epochs is None else min(b.trial_epochs, base.epochs)
     points = space.sample(num_samples, method=method)
     spec = {"scenario": scenario, "method": method, "budget": b.name, "metric": metric,
             "asha_metric": "accuracy" if metric == "accuracy" else "drp",
-            "grace_epochs": min(b.tune_epochs, base.epochs), "num_samples": num_samples,
-            "trials": len(points), "epochs_per_trial": base.epochs,
+            "grace_epochs": min(b.tune_epochs, per_trial), "num_samples": num_samples,
+            "trials": len(points), "epochs_per_trial": per_trial, "schedule_epochs": base.epochs,
             "space_shape": list(space.shape), "knobs": METHOD_KNOBS.get(method, {}),
             "grid_size": space.grid_size(method), "points": points, "base": base.to_dict()}
     return json.loads(json.dumps(spec))  # as search.json holds it (lists, not tuples)
@@ -203,14 +208,15 @@ def trial_config(base: dict, point: dict) -> TrainConfig:
     return TrainConfig.from_dict({**base, **point})
 
 
-def _trial(config: dict, base: dict, points: dict, runs: str) -> None:
-    """Ray trainable: train the grid point ``points[config["point"]]`` through :func:`fit`,
-    reporting after every epoch.
+def _trial(config: dict, base: dict, points: dict, runs: str, stop: int) -> None:
+    """Ray trainable: train the grid point ``points[config["point"]]`` through :func:`fit` for
+    the first ``stop`` epochs of its schedule, reporting after every epoch.
 
     The run directory lives under ``runs`` (shared storage on a cluster), so a trial that Ray
     restarts (after a crash or an interrupted search) resumes from its last complete epoch. The
     last epoch is reported after ``fit`` returns: ASHA stops a trial at ``max_t`` at once, and
-    the run directory must get its ``model.ckpt`` and ``metrics.json`` first."""
+    the run directory must get its ``metrics.json`` (and ``model.ckpt`` when ``stop`` ends the
+    schedule) first."""
     from ray import tune
 
     from ..methods import make_sampler
@@ -231,11 +237,12 @@ def _trial(config: dict, base: dict, points: dict, runs: str) -> None:
         return
 
     def report_but_last(row: dict) -> None:
-        if row["epoch"] < cfg.epochs:
+        if row["epoch"] < stop:
             report(row)
 
     history = fit(make_sampler(cfg.method), make_scenario(cfg.scenario), cfg, out_dir=run,
-                  resume=(run / CHECKPOINT).exists(), progress=False, on_metrics=report_but_last)
+                  resume=(run / CHECKPOINT).exists(), progress=False, on_metrics=report_but_last,
+                  stop_after=stop)
     report(history[-1])
 
 
@@ -313,7 +320,8 @@ def run_search(scenario: str, method: str, budget: str = "smoke", out: str | Pat
     base = spec["base"]
     trainable = tune.with_resources(
         tune.with_parameters(_trial, base=base, points={point_name(p): p for p in spec["points"]},
-                             runs=str(out / RUNS)), {"cpu": base["threads"]})
+                             runs=str(out / RUNS), stop=spec["epochs_per_trial"]),
+        {"cpu": base["threads"]})
     started = _connect(ray, address, num_cpus)
     try:
         exp = out / EXPERIMENT
@@ -325,7 +333,7 @@ def run_search(scenario: str, method: str, budget: str = "smoke", out: str | Pat
                 param_space={"point": tune.grid_search([point_name(p) for p in spec["points"]])},
                 tune_config=tune.TuneConfig(
                     metric=spec["asha_metric"], mode="max",
-                    scheduler=ASHAScheduler(time_attr="epoch", max_t=base["epochs"],
+                    scheduler=ASHAScheduler(time_attr="epoch", max_t=spec["epochs_per_trial"],
                                             grace_period=spec["grace_epochs"], reduction_factor=3)),
                 run_config=tune.RunConfig(
                     name=EXPERIMENT, storage_path=str(out), verbose=1 if progress else 0,
@@ -354,7 +362,8 @@ def _error_line(err) -> str:
 
 
 def _status(error, ray_status: str | None, epoch: int | None, max_epochs: int) -> str:
-    """``complete`` (trained every epoch), ``stopped early`` (by ASHA), ``error``, ``unfinished``."""
+    """``complete`` (trained all ``max_epochs`` of a trial), ``stopped early`` (by ASHA),
+    ``error``, ``unfinished``."""
     if error is not None:
         return "error"
     if ray_status not in (None, "TERMINATED"):  # PENDING, RUNNING, PAUSED
@@ -399,7 +408,7 @@ def _rows(results, spec: dict, saved: dict) -> list[dict]:
         df = res.metrics_dataframe
         history = ([] if df is None or "drp" not in df else
                    [(int(e), float(d)) for e, d in zip(df["epoch"], df["drp"], strict=True)])
-        rows.append(trial_row(point, _status(res.error, st, last.get("epoch"), spec["base"]["epochs"]),
+        rows.append(trial_row(point, _status(res.error, st, last.get("epoch"), spec["epochs_per_trial"]),
                               last, history,
                               _error_line(res.error) if res.error is not None else ""))
     rows.sort(key=lambda r: order.get(r["trial"], len(order)))
@@ -446,8 +455,10 @@ def _budget_line(spec: dict) -> str:
     grid = (f"drawn from its {spec['grid_size']}-point grid (× "
             + " × ".join(f"{len(v)} {k}" for k, v in spec["knobs"].items()) + ")"
             if spec["knobs"] else "")
-    return (f"Equal budget: {spec['trials']} trials of up to {spec['epochs_per_trial']} epochs, the "
-            f"same for every trainable method{'; ' + grid if grid else ''}")
+    schedule = spec.get("schedule_epochs", spec["epochs_per_trial"])
+    of = f" (the first of a {schedule}-epoch schedule)" if schedule != spec["epochs_per_trial"] else ""
+    return (f"Equal budget: {spec['trials']} trials of up to {spec['epochs_per_trial']} epochs{of}, "
+            f"the same for every trainable method{'; ' + grid if grid else ''}")
 
 
 def _write_outputs(out: Path, spec: dict, rows: list[dict], winners: dict[str, dict]) -> None:
@@ -465,7 +476,7 @@ def _write_outputs(out: Path, spec: dict, rows: list[dict], winners: dict[str, d
             "trial": {k: row[k] for k in columns},
             "search": {k: spec[k] for k in ("scenario", "method", "budget", "metric", "asha_metric",
                                            "space_shape", "knobs", "num_samples", "trials",
-                                           "epochs_per_trial", "grace_epochs")},
+                                           "epochs_per_trial", "schedule_epochs", "grace_epochs")},
             "train": f"robkinet train --config {out / best_file(metric)} "
                      f"--out runs/{cfg.method}-{cfg.scenario}-best",
         }
