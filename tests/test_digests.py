@@ -11,6 +11,11 @@ and their refinements converged elsewhere); every ok flag stayed the same. plana
 rewritten when the shipped planar2 became an 8-head network trained for coverage (``--heads 8
 --wta-share 0.7``): new weights, so new answers, and an ``alternatives`` digest; its ``sample``
 and ``refine`` ok flags are unchanged (all 48 pass), and every other sampler's entry is the same.
+panda-shelf's ``refine`` entry was rewritten (``--write panda-shelf``) when ``sample(refine=True)``
+on a collision scenario began to rank heads by the check without collisions and to try the other
+heads and the restarts before the collision-aware refinement (the order the compiled collision
+route answers in): its ok flags are unchanged, the answers of targets whose best head collides
+moved to another head's or a restart's.
 """
 
 from __future__ import annotations
@@ -67,5 +72,9 @@ def test_shipped_answers_are_bit_identical(name):
 
 
 if __name__ == "__main__" and "--write" in sys.argv:
-    DIGESTS.write_text(json.dumps({n: answers(n) for n in PRETRAINED_NAMES}, indent=1) + "\n")
+    # ``--write``: every entry; ``--write NAME ...``: only those, the others kept as stored
+    names = sys.argv[sys.argv.index("--write") + 1:] or list(PRETRAINED_NAMES)
+    stored = json.loads(DIGESTS.read_text()) if DIGESTS.exists() else {}
+    fresh = {n: answers(n) if n in names else stored[n] for n in PRETRAINED_NAMES}
+    DIGESTS.write_text(json.dumps(fresh, indent=1) + "\n")
     print(DIGESTS.read_text())

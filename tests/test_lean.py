@@ -94,14 +94,6 @@ def test_the_fast_path_answers_what_the_torch_path_answers(name, samplers):
     print(f"{name}: " + "; ".join(report))
 
 
-def test_a_sampler_with_a_collision_model_takes_the_torch_path(samplers):
-    s = samplers("panda-shelf")
-    assert s.scenario.collision is not None and s.scenario.kernel_spec() is None
-    before = dict(lean.calls)
-    s.sample(s.scenario.sample_targets(1, seed=3, dtype=torch.float64))
-    assert lean.calls == before
-
-
 def test_the_fast_path_is_taken_only_for_cpu_targets_and_one_attempt(samplers):
     pytest.importorskip("numba")
     s = samplers("planar2")
@@ -286,7 +278,7 @@ def test_kernel_ur_ik_matches_the_torch_closed_form():
 
 
 # -- when the fast path applies ----------------------------------------------------------------------
-def test_specs_come_from_the_classes_and_collisions_or_overrides_opt_out():
+def test_specs_come_from_the_classes_and_overrides_opt_out():
     for name in ("planar2", "ammr-dc", "ammr-wbc"):
         spec = rk.scenario(name).kernel_spec()
         assert isinstance(spec, ScenarioKernelSpec) and spec.chain.kind == "product"
@@ -298,8 +290,8 @@ def test_specs_come_from_the_classes_and_collisions_or_overrides_opt_out():
 
     assert Shifted().kernel_spec() is None
     scn = rk.scenario("planar2")
-    scn.collision = object()  # a collision model: the exact check runs in torch
-    assert scn.kernel_spec() is None
+    scn.collision = object()  # a collision model: checked after the kernels (collision_route)
+    assert isinstance(scn.kernel_spec(), ScenarioKernelSpec)
     with pytest.raises(ValueError, match="writable|read-only"):
         rk.robot("planar2").kernel_spec().pre[0, 0, 0] = 2.0
 

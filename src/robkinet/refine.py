@@ -39,8 +39,9 @@ from .errors import InvalidInputError
 from .kinematics.transforms import left_jacobian_inv_so3, log_so3
 from .validation import check_count, check_poses, check_trailing
 
-__all__ = ["refine", "refine_answers", "pose_residual", "log_so3", "residual_jacobian",
-           "clearance_residual", "CLEARANCE", "CLEARANCE_ITERATIONS"]
+__all__ = ["refine", "refine_answers", "refine_clear", "reached", "pose_residual", "log_so3",
+           "residual_jacobian", "clearance_residual", "collision_aware", "CLEARANCE",
+           "CLEARANCE_ITERATIONS"]
 
 TWO_PI = 2 * math.pi
 #: the clearance (m) the collision-aware refinement keeps between every pair the scenario's exact
@@ -92,7 +93,7 @@ def clearance_residual(scenario, q: torch.Tensor, margin: float = CLEARANCE, gra
     return c.to(q), None if g is None else g.to(q)
 
 
-def _collision_aware(scenario) -> bool:
+def collision_aware(scenario) -> bool:
     """Whether the scenario's exact collision checker gives the clearance residual."""
     return callable(getattr(scenario.collision, "clearance", None))
 
@@ -160,7 +161,7 @@ def refine(scenario, configs, targets, iterations: int = 10, damping: float = 1e
     if not (isinstance(damping, int | float) and math.isfinite(damping) and damping > 0):
         raise InvalidInputError(f"damping: expected a finite number > 0, got {damping!r}")
     if clearance is not None:
-        if not _collision_aware(scenario):
+        if not collision_aware(scenario):
             raise InvalidInputError(f"clearance: {scenario.name} has no exact collision checker "
                                     "with distances (Scenario.collision)")
         if isinstance(clearance, bool) or not (isinstance(clearance, int | float)
@@ -239,38 +240,52 @@ def _lm(space, q, T, iterations, damping, position_tol, rotation_tol, clearance=
 
 
 def refine_answers(scenario, configs: torch.Tensor, targets: torch.Tensor, ok: torch.Tensor,
-                   **options) -> tuple[torch.Tensor, torch.Tensor]:
-    """What ``Sampler.sample(refine=True)`` runs: refine ``configs (..., out_dim)``, re-check them
-    against ``targets (..., 4, 4)``, and keep an original answer that passed where its refined
-    version does not (a projection can, rarely, cost accuracy). Returns ``(configs, ok)``.
+                   clear: bool = True, **options) -> tuple[torch.Tensor, torch.Tensor]:
+    """Refine ``configs (..., out_dim)``, re-check them against ``targets (..., 4, 4)``, and keep
+    an original answer that passed where its refined version does not (a projection can,
+    rarely, cost accuracy). Returns ``(configs, ok)``.
 
-    With an exact collision checker (:attr:`~robkinet.scenarios.Scenario.collision`), a pair
-    whose refinement reaches the pose within the limits but collides is refined a second time
-    from its original answer, collision-aware (:func:`refine` with ``clearance``
-    :data:`CLEARANCE`, for :data:`CLEARANCE_ITERATIONS` steps whatever ``iterations`` says: on
-    panda-shelf the random restarts' 50 found no more answers than 20, in more time), and keeps
-    that answer if it passes. The first refinement is the pose alone: its steps cost no
-    distance queries, and its answers already pass for most pairs (see
-    ``benchmarks/collision_anchor.py`` for how many each stage answers on panda-shelf)."""
+    With an exact collision checker (:attr:`~robkinet.scenarios.Scenario.collision`) and
+    ``clear`` (default), a pair whose refinement reaches the pose within the limits but collides
+    is refined a second time from its original answer, collision-aware
+    (:func:`refine_clear`), and keeps that answer if it passes. The first refinement is the
+    pose alone: its steps cost no distance queries, and its answers already pass for most
+    pairs. ``sample(refine=True)`` passes ``clear=False`` and runs the collision-aware stage
+    itself, after the other heads (see :meth:`~robkinet.methods.Sampler.sample`)."""
     refined = refine(scenario, configs, targets, **options)
     flat = refined.reshape(-1, scenario.out_dim)
     T = targets.reshape(-1, 4, 4).to(flat)
     res = scenario.check(flat, T)
     new_ok = res.ok.view(ok.shape)
-    if _collision_aware(scenario):
+    if clear and collision_aware(scenario):
         retry = _reached_but_colliding(scenario, res) & ~ok.reshape(-1)
         if bool(retry.any()):
             idx = retry.nonzero().flatten()
-            options["iterations"] = CLEARANCE_ITERATIONS
-            second = refine(scenario, configs.reshape(-1, scenario.out_dim)[idx], T[idx],
-                            clearance=CLEARANCE, **options)
-            passed = scenario.check(second, T[idx]).ok
+            second, passed = refine_clear(scenario, configs.reshape(-1, scenario.out_dim)[idx],
+                                          T[idx], **options)
             flat, new_ok = flat.clone(), new_ok.clone()
             flat[idx[passed]] = second[passed]
             new_ok.view(-1)[idx[passed]] = True
             refined = flat.view(refined.shape)
     keep_old = ok & ~new_ok
     return torch.where(keep_old[..., None], configs, refined), new_ok | ok
+
+
+def refine_clear(scenario, configs: torch.Tensor, targets: torch.Tensor, **options
+                 ) -> tuple[torch.Tensor, torch.Tensor]:
+    """The collision-aware refinement of ``configs (n, out_dim)`` towards ``targets (n, 4, 4)``
+    and its exact check: :func:`refine` with ``clearance`` :data:`CLEARANCE`, for
+    :data:`CLEARANCE_ITERATIONS` steps whatever ``options`` says (on panda-shelf the random
+    restarts' 50 found no more answers than 20, in more time); ``(configs, ok)``."""
+    options["iterations"] = CLEARANCE_ITERATIONS
+    second = refine(scenario, configs, targets, clearance=CLEARANCE, **options)
+    return second, scenario.check(second, targets).ok
+
+
+def reached(scenario, configs: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+    """``(n,)`` bool: ``configs (n, out_dim)`` reach ``targets`` within the limits (the check
+    without its collision part)."""
+    return scenario.check(configs, targets, collisions=False).ok
 
 
 def _reached_but_colliding(scenario, res) -> torch.Tensor:

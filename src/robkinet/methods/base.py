@@ -133,15 +133,18 @@ class Sampler(ABC):
                                     f"n must be 1, got {n}")
         return torch.stack([self.propose(targets) for _ in range(n)], dim=1)
 
-    def rank(self, candidates: torch.Tensor, targets: torch.Tensor
+    def rank(self, candidates: torch.Tensor, targets: torch.Tensor, collisions: bool = True
              ) -> tuple[torch.Tensor, torch.Tensor]:
         """Order ``candidates (n, k, out_dim)`` for ``targets (n, 4, 4)`` best first: those
         passing the exact check first, then by the scenario's loss. Returns
-        ``(order (n, k) indices, ok (n, k) bool in that order)``."""
+        ``(order (n, k) indices, ok (n, k) bool in that order)``. ``collisions=False`` ranks by
+        the check without its collision part (:meth:`Scenario.check
+        <robkinet.scenarios.Scenario.check>`): what ``sample()`` refines in, collision-checking
+        each answer it would keep."""
         n, k, d = candidates.shape
         flat_t = targets.repeat_interleave(k, dim=0)
         flat_c = candidates.reshape(n * k, d)
-        res = self.scenario.check(flat_c, flat_t)
+        res = self.scenario.check(flat_c, flat_t, collisions)
         ok = res.ok.view(n, k)
         with torch.no_grad():  # the loss from the check's errors: no second pass of kinematics
             loss = self.scenario.loss_from_errors(flat_c, res.position_error, res.rotation_error)
@@ -162,8 +165,13 @@ class Sampler(ABC):
         ``refine=True`` polishes every answer with a few Levenberg–Marquardt steps
         (:func:`robkinet.refine.refine`) before the check; a multi-head network's target whose
         refined answer still fails has its other heads refined in turn, best first, until one
-        passes, and a target that still fails then gets up to :data:`RESTART_ROUNDS` rounds of
-        :data:`RESTARTS` refinements from random starts.
+        passes; a target that still fails then gets up to :data:`RESTART_ROUNDS` rounds of
+        :data:`RESTARTS` refinements from random starts; and, with an exact collision checker
+        that gives distances, a target whose best head's refinement reached the pose but
+        collides and that every restart missed is refined collision-aware from that head
+        (:func:`robkinet.refine.refine_clear`, the costliest step: last). The heads are ranked
+        by the check without its collision part (each answer kept is checked whole), and every
+        refinement but the collision-aware one is the pose alone.
 
         With ``attempts=1`` a faster route may answer instead (:meth:`_sample_fast`; a network
         sampler's is :mod:`robkinet.methods.lean`), with the same answers to rounding.
@@ -192,10 +200,13 @@ class Sampler(ABC):
                 configs[todo[passed]] = retry[passed]
                 ok[todo[passed]] = True
             if refine:
-                configs, ok = refinement.refine_answers(self.scenario, configs, targets, ok)
+                proposed = configs
+                configs, ok = refinement.refine_answers(self.scenario, configs, targets, ok,
+                                                        clear=False)
                 if self.heads > 1:
                     self._refine_other_heads(targets, configs, ok)
                 self._refine_from_restarts(targets, configs, ok)
+                self._refine_clear(targets, proposed, configs, ok)
         return configs, ok
 
     def sample_many(self, targets, k: int, refine: bool = False
@@ -259,7 +270,7 @@ class Sampler(ABC):
             T = targets[idx].repeat(RESTARTS, 1, 1)
             q, passed = refinement.refine_answers(self.scenario, start, T,
                                                   torch.zeros(len(T), dtype=torch.bool, device=ok.device),
-                                                  iterations=RESTART_ITERATIONS)
+                                                  clear=False, iterations=RESTART_ITERATIONS)
             passed = passed.view(RESTARTS, m)
             first = passed.double().argmax(0)  # the first restart that passed (0 when none did)
             found = passed.any(0)
@@ -274,7 +285,7 @@ class Sampler(ABC):
         if todo.numel() == 0:
             return
         cand = self.propose_many(targets[todo], self.heads)
-        order, _ = self.rank(cand, targets[todo])
+        order, _ = self.rank(cand, targets[todo], collisions=False)
         cand = cand.gather(1, order[..., None].expand_as(cand))
         left = torch.ones(len(todo), dtype=torch.bool, device=ok.device)
         for j in range(1, cand.shape[1]):
@@ -282,7 +293,25 @@ class Sampler(ABC):
             if idx.numel() == 0:
                 break
             q, passed = refinement.refine_answers(self.scenario, cand[idx, j], targets[todo[idx]],
-                                                  torch.zeros_like(idx, dtype=torch.bool))
+                                                  torch.zeros_like(idx, dtype=torch.bool),
+                                                  clear=False)
             configs[todo[idx[passed]]] = q[passed]
             ok[todo[idx[passed]]] = True
             left[idx[passed]] = False
+
+    def _refine_clear(self, targets, proposed, configs, ok) -> None:
+        """In place, with an exact collision checker that gives distances: targets whose answer
+        still fails but reaches the pose within the limits (the best head's refinement, which
+        collides) get the collision-aware refinement from the best head's ``proposed`` answer
+        (:func:`robkinet.refine.refine_clear`), kept where it passes."""
+        if not refinement.collision_aware(self.scenario):
+            return
+        todo = (~ok).nonzero().flatten()
+        if todo.numel() == 0:
+            return
+        todo = todo[refinement.reached(self.scenario, configs[todo], targets[todo])]
+        if todo.numel() == 0:
+            return
+        q, passed = refinement.refine_clear(self.scenario, proposed[todo], targets[todo])
+        configs[todo[passed]] = q[passed]
+        ok[todo[passed]] = True

@@ -9,7 +9,7 @@ import torch
 
 from ..errors import InvalidInputError
 from ..nn import ConfigNet
-from . import lean
+from . import collision_route, lean
 from .base import Sampler
 
 __all__ = ["NetworkSampler", "lr_schedule"]
@@ -29,7 +29,7 @@ class NetworkSampler(Sampler):
     #: the hooks the fast path computes itself: an instance or subclass overriding any of them
     #: (a test's monkeypatch too) takes the ordinary path
     _LEAN_HOOKS = ("propose_many", "propose_checked", "propose", "rank", "_refine_other_heads",
-                   "_refine_from_restarts", "_targets")
+                   "_refine_clear", "_refine_from_restarts", "_targets")
 
     def _build(self):
         self._lean_plan = None
@@ -52,19 +52,23 @@ class NetworkSampler(Sampler):
     def _sample_fast(self, targets, refine):
         """The fast path (:mod:`robkinet.methods.lean`) where it applies: one CPU target
         entirely in numpy and the kernels; a batch validated and proposed by the torch path
-        (the same errors, the same heads), then ranked, refined and checked in the kernels."""
+        (the same errors, the same heads), then ranked, refined and checked in the kernels;
+        with a collision model, through :mod:`~robkinet.methods.collision_route`."""
         plan = self._plan()
         if plan is None:
             return None
+        route = plan if self.scenario.collision is None else collision_route.route(plan)
+        if route is None:
+            return None
         if type(targets) is torch.Tensor and targets.shape[:1] == (1,):
-            one = plan.sample(targets, refine)
+            one = route.sample(targets, refine)
             if one is not None:
                 return one
         targets = self._targets(targets)
         if not targets.is_cpu or len(targets) == 0:
             return None
         with torch.no_grad():
-            return plan.answer_batch(self.propose_many(targets, self.heads), targets, refine)
+            return route.answer_batch(self.propose_many(targets, self.heads), targets, refine)
 
     def _plan(self):
         """This sampler's fast-path plan, or ``None`` where the fast path does not apply (it is
@@ -93,12 +97,15 @@ class NetworkSampler(Sampler):
         out = self.net(self.scenario.features_unchecked(targets).to(work))
         return self.scenario.inside_limits(out.to(targets.dtype))
 
-    def rank(self, candidates, targets):
-        """:meth:`Sampler.rank`, in the fast path's kernels where it applies (CPU answers), so
-        that every route ranks alike (``sample``'s answer is ``sample_many``'s first)."""
-        plan = self._plan() if candidates.is_cpu and targets.is_cpu else None
+    def rank(self, candidates, targets, collisions=True):
+        """:meth:`Sampler.rank`, in the fast path's kernels where it applies (CPU answers, and
+        no collision check asked for), so that every route ranks alike (``sample``'s answer is
+        ``sample_many``'s first)."""
+        kernel = candidates.is_cpu and targets.is_cpu and not (
+            collisions and self.scenario.collision is not None)
+        plan = self._plan() if kernel else None
         if plan is None:
-            return super().rank(candidates, targets)
+            return super().rank(candidates, targets, collisions)
         return plan.rank(candidates, targets)
 
     def propose(self, targets):
@@ -108,8 +115,11 @@ class NetworkSampler(Sampler):
         cand = self.propose_many(targets, 1)
         if cand.shape[1] == 1:
             return super().propose_checked(targets, cand[:, 0])
-        order, ok = self.rank(cand, targets)  # the best head, checked once
-        return cand.gather(1, order[:, :1, None].expand(-1, 1, cand.shape[-1]))[:, 0], ok[:, 0]
+        order, ok = self.rank(cand, targets, collisions=False)  # the best head, checked once
+        best = cand.gather(1, order[:, :1, None].expand(-1, 1, cand.shape[-1]))[:, 0]
+        if self.scenario.collision is not None:  # and collision-checked
+            return best, self.scenario.check(best, targets).ok
+        return best, ok[:, 0]
 
     def batch_loss(self, configs: torch.Tensor, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """Scalar loss of the network's ``configs (b, heads, out_dim)`` on one minibatch: the

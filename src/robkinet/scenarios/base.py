@@ -314,10 +314,12 @@ class Scenario(ABC):
 
     # -- the exact check -----------------------------------------------------
     @final
-    def check(self, configs, targets) -> CheckResult:
+    def check(self, configs, targets, collisions: bool = True) -> CheckResult:
         """Exact check of ``configs (n, out_dim)`` against ``targets (n, 4, 4)``, computed in
         float64 whatever their dtypes (what a float64 controller would see of these values);
-        the errors come back in float64.
+        the errors come back in float64. ``collisions=False`` leaves out the exact collision
+        check (where :attr:`collision` is set): ``ok`` then means pose and limits only, and
+        ``collision_free`` is ``None``.
 
         Raises :class:`~robkinet.errors.InvalidInputError` on wrong shapes or NaN/inf;
         an unreachable target is not an error: its ``ok`` is False.
@@ -325,7 +327,7 @@ class Scenario(ABC):
         configs, targets = self._pairs(configs, targets, torch.float64)
         with torch.no_grad():
             res = self.check_unchecked(configs, targets)
-            if self.collision is not None:
+            if self.collision is not None and collisions:
                 res = res.with_collisions(self.collision.check(
                     self.full_configuration(configs, targets)))
             return res
@@ -397,16 +399,17 @@ class Scenario(ABC):
         return q
 
     def kernel_spec(self) -> ScenarioKernelSpec | None:
-        """This scenario as the compiled batch-1 path takes it (:class:`ScenarioKernelSpec`),
-        or ``None`` (default): ``sample()`` then always runs the torch path. A scenario with a
-        collision model has none (the exact collision check runs in torch)."""
+        """This scenario as the compiled fast path takes it (:class:`ScenarioKernelSpec`),
+        or ``None`` (default): ``sample()`` then always runs the torch path. The spec covers
+        the pose and the limits; a scenario with a collision model has its exact collision
+        check run after the kernels (:mod:`robkinet.methods.collision_route`)."""
         return None
 
     def _hooks_of(self, cls: type) -> bool:
         """Whether this scenario answers with ``cls``'s own hooks (what ``cls.kernel_spec``
-        describes), not a subclass's overrides, and has no collision model."""
+        describes), not a subclass's overrides."""
         t = type(self)
-        return self.collision is None and all(getattr(t, n) is getattr(cls, n) for n in (
+        return all(getattr(t, n) is getattr(cls, n) for n in (
             "features_unchecked", "task_error_unchecked", "check_unchecked", "loss_from_errors",
             "full_configuration", "from_full_configuration", "project", "inside_limits"))
 

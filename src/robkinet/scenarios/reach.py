@@ -131,7 +131,8 @@ class ReachScenario(Scenario):
         return position_error + ROT_WEIGHT * rotation_error + self.limit_violation(configs)
 
     def kernel_spec(self):
-        """None with a collision model (the exact collision check runs in torch)."""
+        """The pose and limits in kernel form (with a collision model, the exact collision
+        check runs after the kernels)."""
         chain = self.robot.kernel_spec()
         if chain is None or not self._hooks_of(ReachScenario):
             return None

@@ -1,0 +1,135 @@
+"""The fast path of ``sample()`` for a scenario with an exact collision checker.
+
+:mod:`~robkinet.methods.lean`'s kernels answer the pose and the limits; the collision check is
+coal's, in C++ (:meth:`~robkinet.collision.CollisionChecker.collision_free_unchecked`: a
+broad phase, then the narrow phase of the pairs it keeps, the whole batch in one call). A
+target's candidates come in the kernels' order (:func:`~robkinet.kinematics.kernels.answer_batch`:
+the heads ranked best first and refined, then the random restarts); the kernels stop at the
+first that reaches the pose, the route checks it for collisions and, where it collides,
+resumes the kernels after it. In the order of :meth:`Sampler.sample
+<robkinet.methods.Sampler.sample>`:
+
+1. the best head, refined (kept as proposed where it passes and its refinement does not);
+2. the other heads, refined, best first;
+3. the random restarts, refined;
+4. where the best head's refinement reached the pose but collides: the collision-aware
+   refinement from that head (:func:`robkinet.refine.refine_clear`, in torch: it needs coal's
+   distances and their gradients).
+
+The answers and ``ok`` are the ordinary path's (``tests/test_collision_route.py``), except
+for a target nothing answers: its answer is the best head's refinement, or (where that misses
+the pose and the head as proposed reaches it but collides) the head as proposed.
+"""
+
+from __future__ import annotations
+
+import weakref
+
+import numpy as np
+import torch
+
+from .. import refine as refinement
+from ..scenarios import Scenario
+from . import lean
+
+__all__ = ["CollisionRoute", "route"]
+
+_routes: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def route(plan: lean.Plan) -> CollisionRoute:
+    """The collision route of ``plan`` (made once per plan)."""
+    r = _routes.get(plan)
+    if r is None:
+        r = _routes[plan] = CollisionRoute(plan)
+    return r
+
+
+class CollisionRoute:
+    """``sample()`` of a plan's sampler whose scenario has an exact collision checker
+    (:attr:`~robkinet.scenarios.Scenario.collision`); the same calls as :class:`lean.Plan`."""
+
+    def __init__(self, plan: lean.Plan):
+        self.plan, self.scenario = plan, plan.scenario
+        # the outputs are the robot's configuration (else the scenario completes it in torch)
+        self.whole = type(self.scenario).full_configuration is Scenario.full_configuration
+        self.clear = refinement.collision_aware(self.scenario)
+
+    def sample(self, targets, refine: bool = False):
+        """:meth:`lean.Plan.sample` with the collision check: one CPU target ``(1, 4, 4)``, or
+        ``None`` (take the ordinary path)."""
+        a = lean._target(targets)
+        if a is None:
+            return None
+        cand = self.plan.propose(a)
+        Q, ok = self.answer(cand[None].astype(np.float64), a[None].astype(np.float64),
+                            cand.dtype.type, refine)
+        return torch.from_numpy(Q.astype(cand.dtype)), torch.from_numpy(ok)
+
+    def answer_batch(self, cand: torch.Tensor, targets: torch.Tensor, refine: bool = False):
+        """:meth:`lean.Plan.answer_batch` with the collision check."""
+        npdt = np.float32 if cand.dtype == torch.float32 else np.float64
+        C = np.ascontiguousarray(cand.detach().numpy(), dtype=np.float64)
+        T = np.ascontiguousarray(targets.detach().numpy(), dtype=np.float64)
+        Q, ok = self.answer(C, T, npdt, refine)
+        return torch.from_numpy(Q.astype(npdt)), torch.from_numpy(ok)
+
+    def free(self, Q: np.ndarray, T: np.ndarray) -> np.ndarray:
+        """``(n,)`` bool: the exact collision test of answers ``Q (n, out_dim)`` to ``T``."""
+        if not len(Q):
+            return np.zeros(0, dtype=bool)
+        if not self.whole:
+            Q = self.scenario.full_configuration(torch.from_numpy(Q), torch.from_numpy(T)).numpy()
+        return self.scenario.collision.collision_free_unchecked(Q)
+
+    def _span(self, n: int, begin: int, end: int) -> np.ndarray:
+        span = np.empty((n, 2), dtype=np.int64)
+        span[:, 0], span[:, 1] = begin, end
+        return span
+
+    def answer(self, C: np.ndarray, T: np.ndarray, npdt, refine: bool
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """``(Q (n, out_dim) float64, ok (n,))`` for every head's answers ``C (n, heads,
+        out_dim)`` and targets ``T (n, 4, 4)`` (as :meth:`lean.Plan.answer` takes them), every
+        answer called ok also collision-free."""
+        plan, n = self.plan, len(C)
+        Q, reach, which = plan.answer(C, T, npdt, refine, self._span(n, 0, 1))
+        ok = reach.copy()
+        ok[reach] = self.free(Q[reach], T[reach])
+        if not refine:
+            return Q, ok
+        # where the best head's refinement reached the pose but collides: the head as proposed
+        # is kept if it passes, else it is where the collision-aware refinement starts
+        hit = np.nonzero(reach & ~ok)[0]
+        if len(hit):
+            B, _, _ = plan.answer(C[hit], T[hit], npdt, True, self._span(len(hit), 0, 0))
+            refined = ~(Q[hit] == B).all(1)  # (not the head as proposed, kept by the kernel)
+            hit, B = hit[refined], B[refined]
+            _, raw_ok, _ = plan.answer(C[hit], T[hit], npdt, False, self._span(len(hit), 0, 1))
+            keep = np.nonzero(raw_ok)[0]
+            keep = keep[self.free(B[keep], T[hit[keep]])]
+            Q[hit[keep]], ok[hit[keep]] = B[keep], True
+        self._first_free(C, T, npdt, Q, ok, 1, plan.heads)
+        self._first_free(C, T, npdt, Q, ok, plan.heads, plan.candidates)
+        todo = np.nonzero(~ok[hit])[0] if len(hit) else hit
+        if self.clear and len(todo):
+            dt = torch.float32 if npdt is np.float32 else torch.float64
+            q, passed = refinement.refine_clear(self.scenario, torch.from_numpy(B[todo]).to(dt),
+                                                torch.from_numpy(T[hit[todo]]))
+            rows = hit[todo[passed.numpy()]]
+            Q[rows], ok[rows] = q[passed].double().numpy(), True
+        return Q, ok
+
+    def _first_free(self, C, T, npdt, Q, ok, begin: int, end: int) -> None:
+        """In place: each target not ``ok`` gets its first candidate of ``[begin, end)`` that
+        passes the check and is collision-free, where there is one."""
+        rows = np.nonzero(~ok)[0]
+        span = self._span(len(rows), begin, end)
+        while len(rows):
+            q, reach, which = self.plan.answer(C[rows], T[rows], npdt, True, span)
+            free = np.zeros(len(rows), dtype=bool)
+            free[reach] = self.free(q[reach], T[rows[reach]])
+            Q[rows[free]], ok[rows[free]] = q[free], True
+            again = reach & ~free  # resume after the colliding candidate
+            rows, span = rows[again], span[again]
+            span[:, 0] = which[again] + 1
