@@ -48,6 +48,11 @@ TWO_PI = 2 * math.pi
 #: columns of the check kernels' result rows: ok (1.0 / 0.0), position error, rotation error,
 #: loss; :func:`check_base_ur` appends the chosen arm branch (6 values)
 CHECK_COLUMNS = 4
+#: scratch 4 x 4s of a workspace (``S (SCRATCH, 4, 4)``, made once per batch and passed down, so
+#: that no kernel allocates per target): 0-2 FK, 3 the LM's pose, 4 the checked pose, 5-7 the
+#: residual's rotation, [x]× and left Jacobian, 8-11 the mounted base's frames, 12-16 the UR
+#: closed form, 17 the LM's current point's pose
+SCRATCH = 18
 
 
 def _cache_dir_fallback() -> None:
@@ -99,23 +104,53 @@ def chain_arrays(spec: ChainKernelSpec) -> tuple[np.ndarray, ...]:
 
 # -- 4 x 4 rigid transforms ------------------------------------------------------------------
 @_jit(inline=True)
-def _local(j, x, pre, rk, rk2, ra, prism, out):
-    """``out`` = joint ``j``'s transform at coordinate ``x``: ``pre[j] · motion(x)``."""
+def _joint(j, x, pre, rk, rk2, ra, prism):
+    """Joint ``j``'s transform at coordinate ``x``, ``pre[j] · motion(x)``, as the 12 values
+    of its top 3 x 4 rows (row by row: they stay in registers)."""
     if prism[j]:
-        for r in range(3):
-            for c in range(3):
-                out[r, c] = pre[j, r, c]
-            out[r, 3] = pre[j, r, 3] + x * ra[j, r]
-    else:
-        s, c1 = math.sin(x), 1.0 - math.cos(x)
-        for r in range(3):
-            for c in range(3):
-                out[r, c] = pre[j, r, c] + s * rk[j, r, c] + c1 * rk2[j, r, c]
-            out[r, 3] = pre[j, r, 3]
-    out[3, 0] = 0.0
-    out[3, 1] = 0.0
-    out[3, 2] = 0.0
-    out[3, 3] = 1.0
+        return (pre[j, 0, 0], pre[j, 0, 1], pre[j, 0, 2], pre[j, 0, 3] + x * ra[j, 0],
+                pre[j, 1, 0], pre[j, 1, 1], pre[j, 1, 2], pre[j, 1, 3] + x * ra[j, 1],
+                pre[j, 2, 0], pre[j, 2, 1], pre[j, 2, 2], pre[j, 2, 3] + x * ra[j, 2])
+    s, c1 = math.sin(x), 1.0 - math.cos(x)
+    return (pre[j, 0, 0] + s * rk[j, 0, 0] + c1 * rk2[j, 0, 0],
+            pre[j, 0, 1] + s * rk[j, 0, 1] + c1 * rk2[j, 0, 1],
+            pre[j, 0, 2] + s * rk[j, 0, 2] + c1 * rk2[j, 0, 2], pre[j, 0, 3],
+            pre[j, 1, 0] + s * rk[j, 1, 0] + c1 * rk2[j, 1, 0],
+            pre[j, 1, 1] + s * rk[j, 1, 1] + c1 * rk2[j, 1, 1],
+            pre[j, 1, 2] + s * rk[j, 1, 2] + c1 * rk2[j, 1, 2], pre[j, 1, 3],
+            pre[j, 2, 0] + s * rk[j, 2, 0] + c1 * rk2[j, 2, 0],
+            pre[j, 2, 1] + s * rk[j, 2, 1] + c1 * rk2[j, 2, 1],
+            pre[j, 2, 2] + s * rk[j, 2, 2] + c1 * rk2[j, 2, 2], pre[j, 2, 3])
+
+
+@_jit(inline=True)
+def _tmul(A, B):
+    """``A @ B`` of two transforms as :func:`_joint`'s 12 values (:func:`_mul`'s arithmetic:
+    the same bits)."""
+    return (A[0] * B[0] + A[1] * B[4] + A[2] * B[8], A[0] * B[1] + A[1] * B[5] + A[2] * B[9],
+            A[0] * B[2] + A[1] * B[6] + A[2] * B[10],
+            A[0] * B[3] + A[1] * B[7] + A[2] * B[11] + A[3],
+            A[4] * B[0] + A[5] * B[4] + A[6] * B[8], A[4] * B[1] + A[5] * B[5] + A[6] * B[9],
+            A[4] * B[2] + A[5] * B[6] + A[6] * B[10],
+            A[4] * B[3] + A[5] * B[7] + A[6] * B[11] + A[7],
+            A[8] * B[0] + A[9] * B[4] + A[10] * B[8], A[8] * B[1] + A[9] * B[5] + A[10] * B[9],
+            A[8] * B[2] + A[9] * B[6] + A[10] * B[10],
+            A[8] * B[3] + A[9] * B[7] + A[10] * B[11] + A[11])
+
+
+@_jit(inline=True)
+def _tail_mul_into(F, tail, T):
+    """``T`` (4 x 4) = ``F`` (12 values) times the 4 x 4 transform ``tail``."""
+    B = (tail[0, 0], tail[0, 1], tail[0, 2], tail[0, 3], tail[1, 0], tail[1, 1], tail[1, 2],
+         tail[1, 3], tail[2, 0], tail[2, 1], tail[2, 2], tail[2, 3])
+    P = _tmul(F, B)
+    T[0, 0], T[0, 1], T[0, 2], T[0, 3] = P[0], P[1], P[2], P[3]
+    T[1, 0], T[1, 1], T[1, 2], T[1, 3] = P[4], P[5], P[6], P[7]
+    T[2, 0], T[2, 1], T[2, 2], T[2, 3] = P[8], P[9], P[10], P[11]
+    T[3, 0] = 0.0
+    T[3, 1] = 0.0
+    T[3, 2] = 0.0
+    T[3, 3] = 1.0
 
 
 @_jit(inline=True)
@@ -145,43 +180,43 @@ def _inverse(A, out):
     out[3, 3] = 1.0
 
 
-@_jit
-def _fk(q, pre, rk, rk2, ra, prism, index, offset, tail, T):
-    """``T`` = the chain's end pose at ``q``."""
-    L = np.empty((4, 4))
-    F = np.empty((4, 4))
-    _local(0, q[index[0]] + offset[0], pre, rk, rk2, ra, prism, F)
+@_jit(inline=True)
+def _fk(q, pre, rk, rk2, ra, prism, index, offset, tail, T, S):
+    """``T`` = the chain's end pose at ``q`` (``S``: the workspace's scratch, unused: the
+    product is kept in registers)."""
+    F = _joint(0, q[index[0]] + offset[0], pre, rk, rk2, ra, prism)
     for j in range(1, pre.shape[0]):
-        _local(j, q[index[j]] + offset[j], pre, rk, rk2, ra, prism, L)
-        _mul(F, L, T)
-        F[:, :] = T
-    _mul(F, tail, T)
+        F = _tmul(F, _joint(j, q[index[j]] + offset[j], pre, rk, rk2, ra, prism))
+    _tail_mul_into(F, tail, T)
 
 
-@_jit
-def _jac(q, pre, rk, rk2, ra, axis, prism, index, offset, tail, T, J):
-    """``T`` = the end pose and ``J (6, dof)`` = its geometric Jacobian (linear rows first)."""
-    m = pre.shape[0]
-    L = np.empty((4, 4))
-    F = np.empty((4, 4))
-    G = np.empty((4, 4))
-    Z = np.empty((m, 3))
-    O = np.empty((m, 3))  # noqa: E741
-    for j in range(m):
-        _local(j, q[index[j]] + offset[j], pre, rk, rk2, ra, prism, L)
-        if j == 0:
-            F[:, :] = L
-        else:
-            _mul(F, L, G)
-            F[:, :] = G
+@_jit(inline=True)
+def _frames(q, pre, rk, rk2, ra, axis, prism, index, offset, tail, T, S, Z, O):  # noqa: E741
+    """``T`` = the end pose, as :func:`_fk` computes it (the same operations: the same bits),
+    and every joint's axis ``Z (m, 3)`` and origin ``O (m, 3)`` in the base frame (what
+    :func:`_jac_from` needs)."""
+    F = _joint(0, q[index[0]] + offset[0], pre, rk, rk2, ra, prism)
+    for j in range(pre.shape[0]):
+        if j > 0:
+            F = _tmul(F, _joint(j, q[index[j]] + offset[j], pre, rk, rk2, ra, prism))
         # the joint's motion leaves its axis fixed: in the base frame it is R_j a_j through
         # the frame's origin
-        for r in range(3):
-            Z[j, r] = F[r, 0] * axis[j, 0] + F[r, 1] * axis[j, 1] + F[r, 2] * axis[j, 2]
-            O[j, r] = F[r, 3]
-    _mul(F, tail, T)
-    J[:, :] = 0.0
-    for j in range(m):
+        a0, a1, a2 = axis[j, 0], axis[j, 1], axis[j, 2]
+        Z[j, 0] = F[0] * a0 + F[1] * a1 + F[2] * a2
+        Z[j, 1] = F[4] * a0 + F[5] * a1 + F[6] * a2
+        Z[j, 2] = F[8] * a0 + F[9] * a1 + F[10] * a2
+        O[j, 0], O[j, 1], O[j, 2] = F[3], F[7], F[11]
+    _tail_mul_into(F, tail, T)
+
+
+@_jit(inline=True)
+def _jac_from(T, Z, O, prism, index, J):  # noqa: E741
+    """``J (6, dof)`` = the geometric Jacobian (linear rows first) from :func:`_frames`'
+    ``T``, ``Z``, ``O``."""
+    for r in range(6):
+        for c in range(J.shape[1]):
+            J[r, c] = 0.0
+    for j in range(Z.shape[0]):
         c = index[j]
         if prism[j]:
             for r in range(3):
@@ -199,7 +234,7 @@ def _jac(q, pre, rk, rk2, ra, axis, prism, index, offset, tail, T, J):
 def forward(q, pre, rk, rk2, ra, axis, prism, index, offset, tail):
     """The end pose ``(4, 4)`` of the chain ``(pre, …, tail)`` at ``q (dof,)``."""
     T = np.empty((4, 4))
-    _fk(q, pre, rk, rk2, ra, prism, index, offset, tail, T)
+    _fk(q, pre, rk, rk2, ra, prism, index, offset, tail, T, np.empty((3, 4, 4)))
     return T
 
 
@@ -209,36 +244,43 @@ def jacobian(q, pre, rk, rk2, ra, axis, prism, index, offset, tail):
     (:meth:`~robkinet.kinematics.Chain.jacobian`'s convention)."""
     T = np.empty((4, 4))
     J = np.empty((6, q.shape[0]))
-    _jac(q, pre, rk, rk2, ra, axis, prism, index, offset, tail, T, J)
+    Z = np.empty((pre.shape[0], 3))
+    O = np.empty((pre.shape[0], 3))  # noqa: E741
+    _frames(q, pre, rk, rk2, ra, axis, prism, index, offset, tail, T, np.empty((3, 4, 4)), Z, O)
+    _jac_from(T, Z, O, prism, index, J)
     return T, J
 
 
 # -- pose errors and SO(3) ---------------------------------------------------------------------
-@_jit
+@_jit(inline=True)
 def _position_error(A, B):
     dx, dy, dz = A[0, 3] - B[0, 3], A[1, 3] - B[1, 3], A[2, 3] - B[2, 3]
     return math.sqrt(dx * dx + dy * dy + dz * dz)
 
 
-@_jit
+@_jit(inline=True)
 def _angle(r00, r11, r22, w0, w1, w2):
     """:func:`~robkinet.kinematics.rotation_angle` from the trace terms and the skew part."""
     cos = 0.5 * (r00 + r11 + r22 - 1.0)
     return math.atan2(0.5 * math.sqrt(w0 * w0 + w1 * w1 + w2 * w2 + 1e-12 * 1e-12), cos)
 
 
-@_jit
+@_jit(inline=True)
+def _dot_cols(A, B, i, j):
+    """``(A_Rᵀ B_R)[i, j]``."""
+    return A[0, i] * B[0, j] + A[1, i] * B[1, j] + A[2, i] * B[2, j]
+
+
+@_jit(inline=True)
 def _rotation_error(A, B):
     """The geodesic angle of ``A_Rᵀ B_R`` (:func:`~robkinet.kinematics.pose_error`)."""
-    r = np.empty((3, 3))
-    for i in range(3):
-        for j in range(3):
-            r[i, j] = A[0, i] * B[0, j] + A[1, i] * B[1, j] + A[2, i] * B[2, j]
-    return _angle(r[0, 0], r[1, 1], r[2, 2], r[2, 1] - r[1, 2], r[0, 2] - r[2, 0],
-                  r[1, 0] - r[0, 1])
+    return _angle(_dot_cols(A, B, 0, 0), _dot_cols(A, B, 1, 1), _dot_cols(A, B, 2, 2),
+                  _dot_cols(A, B, 2, 1) - _dot_cols(A, B, 1, 2),
+                  _dot_cols(A, B, 0, 2) - _dot_cols(A, B, 2, 0),
+                  _dot_cols(A, B, 1, 0) - _dot_cols(A, B, 0, 1))
 
 
-@_jit
+@_jit(inline=True)
 def _log_so3(R, out):
     """``out (3,)`` = :func:`~robkinet.kinematics.log_so3` of ``R (3, 3)``."""
     w0, w1, w2 = R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]
@@ -252,13 +294,12 @@ def _log_so3(R, out):
             if i == 0 or d > bd:
                 best, bd = i, d
         sq = math.sqrt(max(bd, 1e-12))
-        a = np.empty(3)
-        for i in range(3):
+        for i in range(3):  # the axis, in out
             m = (0.5 * (R[i, best] + R[best, i]) - (c if i == best else 0.0)) / denom
-            a[i] = m / sq
-        sign = -1.0 if a[0] * w0 + a[1] * w1 + a[2] * w2 < 0 else 1.0
+            out[i] = m / sq
+        sign = -1.0 if out[0] * w0 + out[1] * w1 + out[2] * w2 < 0 else 1.0
         for i in range(3):
-            out[i] = sign * a[i] * theta
+            out[i] = sign * out[i] * theta
         return
     f = 0.5 + theta * theta / 12 if theta < 1e-4 else theta / (2 * math.sin(theta))
     out[0] = f * w0
@@ -266,16 +307,16 @@ def _log_so3(R, out):
     out[2] = f * w2
 
 
-@_jit
-def _left_jacobian_inv(x, y, z, out):
+@_jit(inline=True)
+def _left_jacobian_inv(x, y, z, out, K):
     """``out (3, 3)`` = :func:`~robkinet.kinematics.transforms.left_jacobian_inv_so3` at
-    ``(x, y, z)``."""
+    ``(x, y, z)``; ``K``: a scratch (>= 3 x 3)."""
     theta = math.sqrt(x * x + y * y + z * z)
     if theta < 1e-4:
         coef = 1 / 12 + theta * theta / 720
     else:
         coef = 1 / (theta * theta) - (1 + math.cos(theta)) / (2 * theta * math.sin(theta))
-    K = np.empty((3, 3))  # [x]×, element by element (a nested-list np.array costs ~0.5 µs)
+    # [x]×, element by element
     K[0, 0], K[0, 1], K[0, 2] = 0.0, -z, y
     K[1, 0], K[1, 1], K[1, 2] = z, 0.0, -x
     K[2, 0], K[2, 1], K[2, 2] = -y, x, 0.0
@@ -342,7 +383,7 @@ def _region_project(q, rg):
 
 
 # -- the exact check -----------------------------------------------------------------------------
-@_jit
+@_jit(inline=True)
 def _limits(v, lo, hi):
     """``(inside, violation)`` of ``v`` against ``lo``, ``hi``."""
     inside, viol = True, 0.0
@@ -363,24 +404,37 @@ def check_joints(Q, T, pre, rk, rk2, ra, axis, prism, index, offset, tail, lo, h
     < 0: not required), the base inside ``region`` (``region`` empty: no such rule); loss:
     ``position + w[0]·rotation + w[1]·limit violation + w[2]·region violation``.
     """
-    k = Q.shape[0]
-    out = np.empty((k, 4))
-    Tq = np.empty((4, 4))
-    for i in range(k):
-        q = Q[i]
-        _fk(q, pre, rk, rk2, ra, prism, index, offset, tail, Tq)
-        pos, rot = _position_error(Tq, T), _rotation_error(Tq, T)
-        inside, viol = _limits(q, lo, hi)
-        ok = inside and pos <= ptol and (rtol < 0 or rot <= rtol)
-        loss = pos + w[0] * rot + w[1] * viol
-        if region.shape[0]:
-            ok = ok and _region_ok(q[1], q[2], region)
-            loss += w[2] * _region_violation(q[1], q[2], region)
-        out[i, 0] = 1.0 if ok else 0.0
-        out[i, 1] = pos
-        out[i, 2] = rot
-        out[i, 3] = loss
+    out = np.empty((Q.shape[0], 4))
+    _check_joints(Q, T, pre, rk, rk2, ra, prism, index, offset, tail, lo, hi, region, ptol,
+                  rtol, w, out, np.empty((5, 4, 4)))
     return out
+
+
+@_jit(inline=True)
+def _check_joints(Q, T, pre, rk, rk2, ra, prism, index, offset, tail, lo, hi, region, ptol,
+                  rtol, w, out, S):
+    """:func:`check_joints` into ``out`` (its first 4 columns), with the scratch 4 x 4s
+    ``S[0:5]``."""
+    Tq = S[4]
+    for i in range(Q.shape[0]):
+        _fk(Q[i], pre, rk, rk2, ra, prism, index, offset, tail, Tq, S)
+        _check_row(Q[i], Tq, T, lo, hi, region, ptol, rtol, w, out, i)
+
+
+@_jit(inline=True)
+def _check_row(q, Tq, T, lo, hi, region, ptol, rtol, w, out, i):
+    """``out[i, :4]`` = :func:`check_joints`' row of ``q`` whose pose is ``Tq``."""
+    pos, rot = _position_error(Tq, T), _rotation_error(Tq, T)
+    inside, viol = _limits(q, lo, hi)
+    ok = inside and pos <= ptol and (rtol < 0 or rot <= rtol)
+    loss = pos + w[0] * rot + w[1] * viol
+    if region.shape[0]:
+        ok = ok and _region_ok(q[1], q[2], region)
+        loss += w[2] * _region_violation(q[1], q[2], region)
+    out[i, 0] = 1.0 if ok else 0.0
+    out[i, 1] = pos
+    out[i, 2] = rot
+    out[i, 3] = loss
 
 
 @_jit
@@ -404,20 +458,17 @@ def _wrap(a):
 
 
 @_jit
-def _ur_ik(T, dh, Q):
+def _ur_ik(T, dh, Q, S):
     """``Q (8, 6)`` = the clamped closed-form branches of :mod:`~robkinet.kinematics.ur_ik`
-    for ``T`` in the arm's base frame; ``dh (4, 6)``: a, d, cos α, sin α."""
+    for ``T`` in the arm's base frame; ``dh (4, 6)``: a, d, cos α, sin α; scratch
+    ``S[12:17]``."""
     a2, a3, d4, d6 = dh[0, 1], dh[0, 2], dh[1, 3], dh[1, 5]
     px, py = T[0, 3], T[1, 3]
     p5x, p5y = px - d6 * T[0, 2], py - d6 * T[1, 2]
     r = math.sqrt(p5x * p5x + p5y * p5y + 1e-12)
     psi = math.atan2(p5y, p5x)
     phi = _acos_clamped(d4 / r)
-    A = np.empty((4, 4))
-    Ai = np.empty((4, 4))
-    M1 = np.empty((4, 4))
-    M2 = np.empty((4, 4))
-    T14 = np.empty((4, 4))
+    A, Ai, M1, M2, T14 = S[12], S[13], S[14], S[15], S[16]
     b = 0
     for i1 in range(2):
         t1 = psi + (1.0 if i1 == 0 else -1.0) * phi + HALF_PI
@@ -462,7 +513,7 @@ def ur_ik_clamped(T, dh):
     (:func:`~robkinet.kinematics.ur_ik.ur_ik_clamped`; branch ``4·i1 + 2·i5 + i3``);
     ``dh (4, 6)``: rows a, d, cos α, sin α."""
     Q = np.empty((8, 6))
-    _ur_ik(T, dh, Q)
+    _ur_ik(T, dh, Q, np.empty((SCRATCH, 4, 4)))
     return Q
 
 
@@ -478,15 +529,20 @@ def check_base_ur(B, T, pre, rk, rk2, ra, axis, prism, index, offset, tail, arm_
     :meth:`~robkinet.scenarios.AmmrScenario.best_branch`; ``ok`` also needs the base inside
     ``lo``/``hi`` and ``region``; loss as :func:`check_joints`'s (``w[1]`` unused).
     """
-    k = B.shape[0]
-    out = np.empty((k, 4 + 6))
-    P = np.empty((4, 4))
-    M = np.empty((4, 4))
-    Mi = np.empty((4, 4))
-    Tl = np.empty((4, 4))
-    Tq = np.empty((4, 4))
-    Q = np.empty((8, 6))
-    for i in range(k):
+    out = np.empty((B.shape[0], 4 + 6))
+    _check_base_ur(B, T, pre, rk, rk2, ra, prism, index, offset, tail, arm_lo, arm_hi, dh,
+                   mount, lo, hi, region, ptol, rtol, w, branch_weight, out,
+                   np.empty((SCRATCH, 4, 4)), np.empty((8, 6)))
+    return out
+
+
+@_jit
+def _check_base_ur(B, T, pre, rk, rk2, ra, prism, index, offset, tail, arm_lo, arm_hi, dh, mount,
+                   lo, hi, region, ptol, rtol, w, branch_weight, out, S, Q):
+    """:func:`check_base_ur` into ``out``, with the scratch 4 x 4s ``S`` (:data:`SCRATCH`)
+    and ``Q (8, 6)`` (the arm's branches)."""
+    P, M, Mi, Tl, Tq = S[8], S[9], S[10], S[11], S[4]
+    for i in range(B.shape[0]):
         psi, x, y = B[i, 0], B[i, 1], B[i, 2]
         c, s = math.cos(psi), math.sin(psi)
         P[0, 0], P[0, 1], P[0, 2], P[0, 3] = c, -s, 0.0, x
@@ -496,10 +552,10 @@ def check_base_ur(B, T, pre, rk, rk2, ra, axis, prism, index, offset, tail, arm_
         _mul(P, mount, M)
         _inverse(M, Mi)
         _mul(Mi, T, Tl)  # the target in the mount frame
-        _ur_ik(Tl, dh, Q)
+        _ur_ik(Tl, dh, Q, S)
         best, bcost, bpos, brot, bin_ = 0, np.inf, 0.0, 0.0, False
         for b in range(8):
-            _fk(Q[b], pre, rk, rk2, ra, prism, index, offset, tail, Tq)
+            _fk(Q[b], pre, rk, rk2, ra, prism, index, offset, tail, Tq, S)
             pos, rot = _position_error(Tq, Tl), _rotation_error(Tq, Tl)
             inside, _ = _limits(Q[b], arm_lo, arm_hi)
             cost = pos + branch_weight * rot if inside else np.inf
@@ -517,11 +573,10 @@ def check_base_ur(B, T, pre, rk, rk2, ra, axis, prism, index, offset, tail, arm_
         out[i, 3] = loss
         for j in range(6):
             out[i, 4 + j] = Q[best, j]
-    return out
 
 
 # -- Levenberg–Marquardt (refine._lm for one pair) ----------------------------------------------
-@_jit
+@_jit(inline=True)
 def _solve(A, b, x):
     """``x`` = the solution of ``A x = b`` by LU with partial pivoting (``A``, ``b`` are
     overwritten)."""
@@ -547,19 +602,22 @@ def _solve(A, b, x):
         x[i] = s / A[i, i]
 
 
-@_jit
-def _step(J, r, lam, blocked, step):
-    """``step`` = ``−(JᵀJ + λI)⁻¹ Jᵀ r`` with the ``blocked`` columns of ``J`` zeroed."""
+@_jit(inline=True)
+def _step(J, r, lam, blocked, step, A, g):
+    """``step`` = ``−(JᵀJ + λI)⁻¹ Jᵀ r`` with the ``blocked`` columns of ``J`` zeroed; ``A (n, n)``
+    and ``g (n,)``: scratch."""
     m, n = J.shape
-    A = np.empty((n, n))
-    g = np.empty(n)
     for i in range(n):
-        for j in range(n):
+        for j in range(i + 1):  # JᵀJ is symmetric: a product's terms commute, the same bits
             s = 0.0
             if not (blocked[i] or blocked[j]):
                 for k in range(m):
                     s += J[k, i] * J[k, j]
-            A[i, j] = s + lam if i == j else s
+            if i == j:
+                A[i, i] = s + lam
+            else:
+                A[i, j] = s
+                A[j, i] = s
         s = 0.0
         if not blocked[i]:
             for k in range(m):
@@ -568,33 +626,32 @@ def _step(J, r, lam, blocked, step):
     _solve(A, g, step)
 
 
-@_jit
-def _residual(T, Tt, rotation, r):
-    """``r`` = the pose residual (position error, then the rotation vector of ``Ttᵀ T``)."""
+@_jit(inline=True)
+def _residual(T, Tt, rotation, r, E, phi):
+    """``r`` = the pose residual (position error, then the rotation vector of ``Ttᵀ T``);
+    ``E`` (>= 3 x 3), ``phi (>= 3,)``: scratch."""
     for i in range(3):
         r[i] = T[i, 3] - Tt[i, 3]
     if rotation:
-        E = np.empty((3, 3))
         for i in range(3):
             for j in range(3):
                 E[i, j] = Tt[0, i] * T[0, j] + Tt[1, i] * T[1, j] + Tt[2, i] * T[2, j]
-        phi = np.empty(3)
         _log_so3(E, phi)
         r[3] = phi[0]
         r[4] = phi[1]
         r[5] = phi[2]
 
 
-@_jit
-def _residual_jacobian(Jg, Tt, rotation, r, J):
-    """``J = ∂r/∂q`` from the geometric Jacobian ``Jg`` (:func:`robkinet.refine.residual_jacobian`)."""
+@_jit(inline=True)
+def _residual_jacobian(Jg, Tt, rotation, r, J, Jl, K):
+    """``J = ∂r/∂q`` from the geometric Jacobian ``Jg`` (:func:`robkinet.refine.residual_jacobian`);
+    ``Jl``, ``K`` (>= 3 x 3): scratch."""
     n = Jg.shape[1]
     for c in range(n):
         for i in range(3):
             J[i, c] = Jg[i, c]
     if rotation:
-        Jl = np.empty((3, 3))
-        _left_jacobian_inv(r[3], r[4], r[5], Jl)
+        _left_jacobian_inv(r[3], r[4], r[5], Jl, K)
         for c in range(n):
             w0 = Tt[0, 0] * Jg[3, c] + Tt[1, 0] * Jg[4, c] + Tt[2, 0] * Jg[5, c]
             w1 = Tt[0, 1] * Jg[3, c] + Tt[1, 1] * Jg[4, c] + Tt[2, 1] * Jg[5, c]
@@ -603,7 +660,7 @@ def _residual_jacobian(Jg, Tt, rotation, r, J):
                 J[3 + i, c] = Jl[i, 0] * w0 + Jl[i, 1] * w1 + Jl[i, 2] * w2
 
 
-@_jit
+@_jit(inline=True)
 def _project(q, lo, hi, turn, region):
     """Joints clamped into their limits (a full-turn joint wrapped into them instead), then the
     base moved into ``region`` (``refine._FullSpace.project``)."""
@@ -617,12 +674,35 @@ def _project(q, lo, hi, turn, region):
         _region_project(q, region)
 
 
-@_jit
+@_jit(inline=True)
+def _copy_pose(T, out):
+    for r in range(4):
+        for c in range(4):
+            out[r, c] = T[r, c]
+
+
+@_jit(inline=True)
+def _copy_row(a, out):
+    for j in range(a.shape[0]):
+        out[j] = a[j]
+
+
+@_jit(inline=True)
 def _sq(r):
     s = 0.0
     for i in range(r.shape[0]):
         s += r[i] * r[i]
     return s
+
+
+@_jit
+def _workspace(n, m):
+    """The LM's and the checks' workspace for ``n`` coordinates and a chain of ``m`` joints:
+    ``(S, V, Jg, J, A, Z, O, blocked, Q8)`` (see :func:`_lm`; ``Q8 (8, 6)``: a UR arm's
+    branches), made once per batch."""
+    return (np.empty((SCRATCH, 4, 4)), np.empty((8, max(n, 6))), np.empty((6, n)),
+            np.empty((6, n)), np.empty((n, n)), np.empty((m, 3)), np.empty((m, 3)),
+            np.zeros(n, dtype=np.bool_), np.empty((8, 6)))
 
 
 @_jit
@@ -633,28 +713,41 @@ def lm(q0, Tt, pre, rk, rk2, ra, axis, prism, index, offset, tail, lo, hi, turn,
     ``iterations`` steps from damping ``damping``; stops once within ``ptol`` (and ``rtol``
     where ``rotation``). ``turn``: joints wrapped instead of clamped; ``region``: the base's
     rule (empty: none). Returns the refined ``q``."""
-    n = q0.shape[0]
-    m = 6 if rotation else 3
     q = q0.copy()
+    _lm(q, Tt, pre, rk, rk2, ra, axis, prism, index, offset, tail, lo, hi, turn, region,
+        rotation, iterations, damping, ptol, rtol, _workspace(q.shape[0], pre.shape[0]))
+    return q
+
+
+@_jit
+def _lm(q, Tt, pre, rk, rk2, ra, axis, prism, index, offset, tail, lo, hi, turn, region,
+        rotation, iterations, damping, ptol, rtol, ws):
+    """:func:`lm` in place on ``q``, in the workspace ``ws`` (:func:`_workspace`; rows 1-6 of
+    its ``V``: the trial point, the step, the gradient, the residuals and the rotation vector;
+    ``S[17]``: the end pose at the returned ``q``).
+
+    A trial point's pose comes with its joints' frames (:func:`_frames`, the bits of
+    :func:`_fk`), so that an accepted step's Jacobian needs no second pass over the chain."""
+    S, V, Jg, Jm, A, Z, O, blocked = ws[0], ws[1], ws[2], ws[3], ws[4], ws[5], ws[6], ws[7]  # noqa: E741
+    n = q.shape[0]
+    m = 6 if rotation else 3
     _project(q, lo, hi, turn, region)
-    qn = np.empty(n)
+    qn, step, g, r, rn, phi = V[1, :n], V[2, :n], V[3, :n], V[4, :m], V[5, :m], V[6]
+    J = Jm[:m]
+    T, E, K, Jl = S[3], S[5], S[6], S[7]
     lam = damping
-    T = np.empty((4, 4))
-    Jg = np.empty((6, n))
-    J = np.empty((m, n))
-    r = np.empty(m)
-    rn = np.empty(m)
-    step = np.empty(n)
-    blocked = np.zeros(n, dtype=np.bool_)
-    _jac(q, pre, rk, rk2, ra, axis, prism, index, offset, tail, T, Jg)
-    _residual(T, Tt, rotation, r)
-    _residual_jacobian(Jg, Tt, rotation, r, J)
+    _frames(q, pre, rk, rk2, ra, axis, prism, index, offset, tail, T, S, Z, O)
+    _copy_pose(T, S[17])
+    _jac_from(T, Z, O, prism, index, Jg)
+    _residual(T, Tt, rotation, r, E, phi)
+    _residual_jacobian(Jg, Tt, rotation, r, J, Jl, K)
     for it in range(iterations):
         if (math.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2]) <= ptol
                 and (not rotation or math.sqrt(r[3] * r[3] + r[4] * r[4] + r[5] * r[5]) <= rtol)):
             break
-        blocked[:] = False
-        _step(J, r, lam, blocked, step)
+        for j in range(n):
+            blocked[j] = False
+        _step(J, r, lam, blocked, step, A, g)
         # a joint on a limit that the step pushes further out is frozen and the step re-solved
         # without it
         anyb = False
@@ -664,35 +757,41 @@ def lm(q0, Tt, pre, rk, rk2, ra, axis, prism, index, offset, tail, lo, hi, turn,
                 blocked[j] = True
                 anyb = True
         if anyb:
-            _step(J, r, lam, blocked, step)
+            _step(J, r, lam, blocked, step, A, g)
             for j in range(n):
                 if blocked[j]:
                     step[j] = 0.0
         for j in range(n):
             qn[j] = q[j] + step[j]
         _project(qn, lo, hi, turn, region)
-        _fk(qn, pre, rk, rk2, ra, prism, index, offset, tail, T)
-        _residual(T, Tt, rotation, rn)
+        last = it == iterations - 1  # the last step needs no Jacobian
+        if last:
+            _fk(qn, pre, rk, rk2, ra, prism, index, offset, tail, T, S)
+        else:
+            _frames(qn, pre, rk, rk2, ra, axis, prism, index, offset, tail, T, S, Z, O)
+        _residual(T, Tt, rotation, rn, E, phi)
         if _sq(rn) < _sq(r):
             lam = max(lam / 10, 1e-12)
-            q[:] = qn
-            r[:] = rn
-            if it < iterations - 1:  # the last step needs no Jacobian
-                _jac(q, pre, rk, rk2, ra, axis, prism, index, offset, tail, T, Jg)
-                _residual_jacobian(Jg, Tt, rotation, r, J)
+            for j in range(n):
+                q[j] = qn[j]
+            for j in range(m):
+                r[j] = rn[j]
+            _copy_pose(T, S[17])
+            if not last:
+                _jac_from(T, Z, O, prism, index, Jg)
+                _residual_jacobian(Jg, Tt, rotation, r, J, Jl, K)
         else:
             lam = min(lam * 10, 1e6)
-    return q
 
 
 # -- a whole batch: rank, refine, other heads, restarts (Sampler.sample for many targets) ---------
 @_jit
-def _scores_order(res, order):
+def _scores_order(res, order, score):
     """``order`` = the heads ranked as :meth:`~robkinet.methods.Sampler.rank` ranks them: score
-    = the loss (NaN last, ±inf as ±max), plus 1e6 where the check fails; stable ascending."""
-    h = res.shape[0]
+    = the loss (NaN last, ±inf as ±max), plus 1e6 where the check fails; stable ascending
+    (``score (>= heads,)``: scratch)."""
+    h = order.shape[0]
     big = np.finfo(np.float64).max
-    score = np.empty(h)
     for j in range(h):
         v = res[j, 3]
         if v != v:
@@ -714,40 +813,49 @@ def _scores_order(res, order):
 
 @_jit
 def _check_rows(base_ur, Q, T, chain, arm, arm_lo, arm_hi, dh, mount, lo, hi, region, ptol,
-                rtol, w, branch_weight):
+                rtol, w, branch_weight, out, ws):
     """:func:`check_joints` or, for a base answered by the arm's closed form,
-    :func:`check_base_ur` (its rows then carry the chosen branch)."""
+    :func:`check_base_ur` (its rows then carry the chosen branch), into ``out (>= k, 4 or
+    10)``, in the workspace ``ws`` (:func:`_workspace`)."""
     if base_ur:
-        return check_base_ur(Q, T, arm[0], arm[1], arm[2], arm[3], arm[4], arm[5], arm[6],
-                             arm[7], arm[8], arm_lo, arm_hi, dh, mount, lo, hi, region, ptol, rtol,
-                             w, branch_weight)
-    return check_joints(Q, T, chain[0], chain[1], chain[2], chain[3], chain[4], chain[5],
-                        chain[6], chain[7], chain[8], lo, hi, region, ptol, rtol, w)
+        _check_base_ur(Q, T, arm[0], arm[1], arm[2], arm[3], arm[5], arm[6], arm[7], arm[8],
+                       arm_lo, arm_hi, dh, mount, lo, hi, region, ptol, rtol, w, branch_weight,
+                       out, ws[0], ws[8])
+    else:
+        _check_joints(Q, T, chain[0], chain[1], chain[2], chain[3], chain[5], chain[6],
+                      chain[7], chain[8], lo, hi, region, ptol, rtol, w, out, ws[0])
 
 
 @_jit
 def _refined(c, res_row, T, base_ur, f32, in_lo, in_hi, chain, arm, arm_lo, arm_hi, dh, mount,
              lo, hi, region, ptol, rtol, w, branch_weight, c_lo, c_hi, turn, rotation, iterations,
-             damping, lm_ptol, lm_rtol, out):
-    """``out`` = the refinement of answer ``c`` (its check row ``res_row``: the arm branch of a
-    base) in the answers' dtype (``f32``: float32 values) inside ``in_lo``/``in_hi``; returns
-    whether it passes the check (``refine_answers`` for one answer)."""
+             damping, lm_ptol, lm_rtol, out, res1, ws):
+    """``out (1, d)`` = the refinement of answer ``c`` (its check row ``res_row``: the arm
+    branch of a base) in the answers' dtype (``f32``: float32 values) inside
+    ``in_lo``/``in_hi``; returns whether it passes the check (``refine_answers`` for one
+    answer); ``res1 (1, columns)``: the re-check's row; ``ws``: :func:`_workspace`."""
     d = c.shape[0]
     n = d + 6 if base_ur else d
-    q = np.empty(n)
+    q = ws[1][0, :n]
     for j in range(d):
         q[j] = c[j]
     if base_ur:
         for j in range(6):
             q[d + j] = res_row[4 + j]
-    q = lm(q, T, chain[0], chain[1], chain[2], chain[3], chain[4], chain[5], chain[6], chain[7],
-           chain[8], c_lo, c_hi, turn, region, rotation, iterations, damping, lm_ptol, lm_rtol)
+    _lm(q, T, chain[0], chain[1], chain[2], chain[3], chain[4], chain[5], chain[6], chain[7],
+        chain[8], c_lo, c_hi, turn, region, rotation, iterations, damping, lm_ptol, lm_rtol, ws)
+    same = not base_ur
     for j in range(d):
         v = np.float64(np.float32(q[j])) if f32 else q[j]
-        out[j] = min(max(v, in_lo[j]), in_hi[j])
-    res = _check_rows(base_ur, out.reshape((1, d)), T, chain, arm, arm_lo, arm_hi, dh, mount, lo,
-                      hi, region, ptol, rtol, w, branch_weight)
-    return res[0, 0] != 0
+        v = min(max(v, in_lo[j]), in_hi[j])
+        out[0, j] = v
+        same = same and v == q[j] and (v != 0 or math.copysign(1.0, v) == math.copysign(1.0, q[j]))
+    if same:  # the answer is the LM's last point, bit for bit: its pose is known (the bits FK gives)
+        _check_row(out[0], ws[0][17], T, lo, hi, region, ptol, rtol, w, res1, 0)
+    else:
+        _check_rows(base_ur, out, T, chain, arm, arm_lo, arm_hi, dh, mount, lo, hi, region, ptol,
+                    rtol, w, branch_weight, res1, ws)
+    return res1[0, 0] != 0
 
 
 @_jit(nogil=True)
@@ -767,20 +875,26 @@ def answer_batch(C, T, starts, first, last, span, base_ur, refine, f32, in_lo, i
     ``which[i] = k``; where none passes, ``which[i] = -1`` and ``Q[i]`` is the best head's
     refinement (with ``refine`` and ``span[i, 0] == 0``) or the best head as proposed. (A
     caller resumes a target after candidate ``k`` with ``span[i, 0] = k + 1``.) Releases the
-    GIL: threads may run disjoint ranges."""
+    GIL: threads may run disjoint ranges; every scratch array is made once per call."""
     h, d = C.shape[1], C.shape[2]
+    cols = 4 + 6 if base_ur else 4
     order = np.empty(h, dtype=np.int64)
-    ref = np.empty(d)
+    score = np.empty(h)
+    ref = np.empty((1, d))
+    res = np.empty((h, cols))
+    rs = np.empty((starts.shape[0], cols))
+    res1 = np.empty((1, cols))
+    ws = _workspace(d + 6 if base_ur else d, chain[0].shape[0])
     n_cand = h + starts.shape[0] if refine else 1
     for i in range(first, last):
         Tt = T[i]
         begin, end = span[i, 0], min(span[i, 1], n_cand)
-        res = _check_rows(base_ur, C[i], Tt, chain, arm, arm_lo, arm_hi, dh, mount, lo, hi,
-                          region, ptol, rtol, w, branch_weight)
-        _scores_order(res, order)
+        _check_rows(base_ur, C[i], Tt, chain, arm, arm_lo, arm_hi, dh, mount, lo, hi, region,
+                    ptol, rtol, w, branch_weight, res, ws)
+        _scores_order(res, order, score)
         b = order[0]
         passed = False
-        Q[i, :] = C[i, b]
+        _copy_row(C[i, b], Q[i])
         which[i] = -1
         k = begin
         while k < min(end, h) and not passed:
@@ -789,25 +903,26 @@ def answer_batch(C, T, starts, first, last, span, base_ur, refine, f32, in_lo, i
                 passed = res[b, 0] != 0
             elif _refined(C[i, j], res[j], Tt, base_ur, f32, in_lo, in_hi, chain, arm, arm_lo,
                           arm_hi, dh, mount, lo, hi, region, ptol, rtol, w, branch_weight, c_lo,
-                          c_hi, turn, rotation, iterations, damping, lm_ptol, lm_rtol, ref):
-                Q[i, :] = ref  # the refinement replaces the proposal (an original that
+                          c_hi, turn, rotation, iterations, damping, lm_ptol, lm_rtol, ref, res1,
+                          ws):
+                _copy_row(ref[0], Q[i])  # the refinement replaces the proposal (an original that
                 passed = True  # passed is kept only where its refinement fails)
             elif k == 0:
                 passed = res[b, 0] != 0
                 if not passed:
-                    Q[i, :] = ref
+                    _copy_row(ref[0], Q[i])
             if passed:
                 which[i] = k
             k += 1
         if not passed and end > h:
-            rs = _check_rows(base_ur, starts, Tt, chain, arm, arm_lo, arm_hi, dh, mount, lo,
-                             hi, region, ptol, rtol, w, branch_weight)
+            _check_rows(base_ur, starts, Tt, chain, arm, arm_lo, arm_hi, dh, mount, lo, hi,
+                        region, ptol, rtol, w, branch_weight, rs, ws)
             for r in range(max(k, h) - h, end - h):
                 if _refined(starts[r], rs[r], Tt, base_ur, f32, in_lo, in_hi, chain, arm,
                             arm_lo, arm_hi, dh, mount, lo, hi, region, ptol, rtol, w,
                             branch_weight, c_lo, c_hi, turn, rotation, restart_iterations,
-                            damping, lm_ptol, lm_rtol, ref):
-                    Q[i, :] = ref
+                            damping, lm_ptol, lm_rtol, ref, res1, ws):
+                    _copy_row(ref[0], Q[i])
                     passed = True
                     which[i] = h + r
                     break
@@ -819,9 +934,13 @@ def rank_batch(C, T, base_ur, chain, arm, arm_lo, arm_hi, dh, mount, lo, hi, reg
                w, branch_weight, order, ok):
     """:meth:`~robkinet.methods.Sampler.rank` of answers ``C (n, k, d)`` for ``T (n, 4, 4)``:
     writes ``order (n, k)`` (best first) and ``ok (n, k)`` in that order."""
+    k = C.shape[1]
+    res = np.empty((k, 4 + 6 if base_ur else 4))
+    score = np.empty(k)
+    ws = _workspace(C.shape[2] + 6 if base_ur else C.shape[2], chain[0].shape[0])
     for i in range(C.shape[0]):
-        res = _check_rows(base_ur, C[i], T[i], chain, arm, arm_lo, arm_hi, dh, mount, lo, hi,
-                          region, ptol, rtol, w, branch_weight)
-        _scores_order(res, order[i])
-        for k in range(C.shape[1]):
-            ok[i, k] = res[order[i, k], 0] != 0
+        _check_rows(base_ur, C[i], T[i], chain, arm, arm_lo, arm_hi, dh, mount, lo, hi, region,
+                    ptol, rtol, w, branch_weight, res, ws)
+        _scores_order(res, order[i], score)
+        for j in range(k):
+            ok[i, j] = res[order[i, j], 0] != 0
