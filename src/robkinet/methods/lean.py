@@ -24,10 +24,11 @@ check. The answers agree with it to rounding: float32 sums in another order and 
 functions a unit in the last place apart (``tests/test_lean.py``: ≤ 1e-5 rad where both pick
 the same head, identical ``ok``); a batch gives the same bits on any thread count.
 
-Without numba (``pip install 'robkinet[fast]'``), for a scenario with a collision model, a
-network or scenario of a kind the kernels do not cover, or with ``ROBKINET_LEAN=0`` in the
-environment, ``sample()`` always takes the ordinary torch path; so it does inside
-:func:`disabled` (the reference the tests compare against).
+A scenario with a collision model is answered by :mod:`~robkinet.methods.collision_route`,
+on these kernels and a batched exact collision test. Without numba (``pip install
+'robkinet[fast]'``), for a network or scenario of a kind the kernels do not cover, or with
+``ROBKINET_LEAN=0`` in the environment, ``sample()`` always takes the ordinary torch path; so
+it does inside :func:`disabled` (the reference the tests compare against).
 """
 
 from __future__ import annotations
@@ -124,7 +125,7 @@ def plan(sampler) -> Plan | None:
     if k is None:
         return None
     spec = sampler.scenario.kernel_spec()
-    if spec is None:  # no kernel form (e.g. a scenario with a collision model)
+    if spec is None:  # no kernel form (e.g. a subclass overriding the scenario's hooks)
         return None
     device = sampler.device
     if device is not None and torch.device(device).type != "cpu":
