@@ -23,6 +23,24 @@ inside the keep-out zone costs what 1 cm of position error costs. The loss's hin
 ``BASE_SLACK`` = 1 cm inside the allowed region: without it trained bases settle exactly on
 the keep-out line, half of them a hair inside (measured: 1.35 % of held-out bolts failed that
 way for ammr-dc); the exact check uses the true rule.
+
+**Collision-aware variants** (``rk.scenario("ammr-dc#collide")``, ``"ammr-wbc#collide"``, or
+``AmmrDC(collide=True)``): the same targets, outputs, loss and kernels, and an exact collision
+check (:attr:`Scenario.collision <robkinet.scenarios.Scenario.collision>`, an
+:class:`~robkinet.collision.AmmrChecker`) that ``ok`` requires: the arm against itself and the
+mobile base, the arm and the base against the pack (its footprint as a box whose top is
+:data:`LID_CLEARANCE` below the flange: :class:`~robkinet.collision.ur10e.PackUnderTool`, the
+battery simulation's tool-end exemption; each target's bolt is on its own lid height). ammr-dc's
+arm is then the first branch, by pose error, that reaches the bolt within the limits *and* is
+collision-free (the best branch where none is); the labelled samples' answers are
+collision-free. The plain scenarios, their tables and their shipped samplers are unchanged; a
+shipped sampler is evaluated under the collision-aware scenario by rebuilding it on that
+scenario with its weights (as ``benchmarks/ammr_collisions.py`` does)::
+
+    s = rk.pretrained("ammr-dc")
+    config = s.config.replace(scenario="ammr-dc#collide")
+    c = rk.make_sampler(config.method).setup(rk.scenario(config.scenario), config)
+    c.load_state_dict(s.model_state())
 """
 
 from __future__ import annotations
@@ -32,16 +50,23 @@ from abc import abstractmethod
 
 import torch
 
-from ..errors import InvalidInputError
+from ..errors import InvalidInputError, RobkinetError
 from ..kinematics import invert, make_transform, pose_error, rot_x, rot_z
 from ..kinematics.ur_ik import ur_ik_clamped
 from ..robots import AMMR_BASE_LIMITS, robot
 from .base import ROT_WEIGHT, CheckResult, Scenario, ScenarioKernelSpec, UrArmKernelSpec
 from .workstation import Workstation
 
-__all__ = ["AmmrScenario", "AmmrDC", "AmmrWBC"]
+__all__ = ["AmmrScenario", "AmmrDC", "AmmrWBC", "COLLIDE", "LID_CLEARANCE"]
 
 BASE_SLACK = 0.01  # metres: the loss keeps the base this far inside the allowed region
+#: the spec option of the collision-aware variants: ``"ammr-dc#collide"``
+COLLIDE = "collide"
+#: the collision-aware variants' pack box ends this far (m) below the flange, i.e. the lid (the
+#: battery simulation's ``box_clearance``: the tool end reaches ~0.5 mm past the flange)
+LID_CLEARANCE = 0.01
+#: rounds of base draws after which a collision-aware variant gives up labelling its bolts
+_LABEL_ROUNDS = 2000
 #: a base position straight out from the pack's long side: where learned samplers start
 HOME_BASE = (-math.pi / 2, 0.0, -1.3)
 
@@ -53,11 +78,19 @@ class AmmrScenario(Scenario):
     rotation_tolerance = math.radians(1.0)
 
     def __init__(self, output_names, lower, upper, periodic, home,
-                 workstation: Workstation | None = None):
+                 workstation: Workstation | None = None, collide: bool = False):
         self.ws = workstation or Workstation()
         ammr = robot("ammr9")
         super().__init__(ammr, output_names, lower, upper, periodic, home=home)
         self.arm = ammr.arm
+        if not isinstance(collide, bool):
+            raise InvalidInputError(f"collide: expected True or False, got {collide!r}")
+        if collide:
+            from ..collision import AmmrChecker
+
+            #: the exact collision check (module docstring): self, base, the pack under the tool
+            self.collision = AmmrChecker(pack_under_tool=self.ws.pack_under_tool(LID_CLEARANCE))
+            self.name = f"{type(self).name}#{COLLIDE}"
 
     def homes(self, k):
         """Heads start with their bases spread around the pack, every ``360°/k`` along an ellipse
@@ -116,6 +149,40 @@ class AmmrScenario(Scenario):
         q = Q.gather(-2, k.unsqueeze(-1).expand(*k.shape, 6)).squeeze(-2)
         return q, take(pos), take(rot), take(inside)
 
+    def clear_branch(self, base: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+        """From bases ``(n, 3)``: the arm ``(n, 6)`` of each target's first IK branch, by
+        :meth:`best_branch`'s cost, that reaches the target within the limits and is
+        collision-free (:attr:`collision`), else the best branch; without a collision check, and
+        wherever the best branch passes, the best branch."""
+        q, _, _, _ = self.best_branch(base, targets)
+        if self.collision is None or not len(base):
+            return q
+        T_local = invert(self.robot.mount_pose(base)) @ targets
+        Q, _ = ur_ik_clamped(self.arm, T_local)
+        pos, rot = pose_error(self.arm.forward_unchecked(Q), T_local.unsqueeze(-3))
+        lo, hi = self.arm.limits_like(Q)
+        passes = (((Q >= lo) & (Q <= hi)).all(-1) & (pos <= self.position_tolerance)
+                  & (rot <= self.rotation_tolerance))
+        cost = torch.where(passes, (pos + ROT_WEIGHT * rot).detach(), torch.full_like(pos, math.inf))
+        order = cost.argsort(dim=-1, stable=True)
+        base64 = base.detach().double()
+        # the best branch first (where some branch passes, it is one that does), then the others
+        todo = passes.any(-1).nonzero().flatten()
+        arm = q[todo]
+        for j in range(Q.shape[-2] + 1):
+            if j:
+                k = order[todo, j - 1]
+                ok = passes[todo, k]
+                todo, arm = todo[ok], Q[todo[ok], k[ok]]
+            if not len(todo):
+                break
+            free = torch.from_numpy(self.collision.collision_free_unchecked(
+                torch.cat([base64[todo], arm.detach().double()], -1).numpy()))
+            if j:
+                q[todo[free]] = arm[free].to(q)
+            todo = todo[~free]
+        return q
+
     def _sample_labelled(self, n, generator):
         """Bolts, each with a base (and arm branch) that reaches it, found by rejection: bases
         drawn at 0.3–1.2 m from the bolt with any yaw, kept when at least ``BASE_SLACK`` clear of
@@ -124,6 +191,7 @@ class AmmrScenario(Scenario):
         base = torch.zeros(n, 3, dtype=torch.float64)
         arm = torch.zeros(n, 6, dtype=torch.float64)
         todo = torch.arange(n)
+        rounds = 0
         while len(todo):
             m = len(todo)
             u = torch.rand(m, 3, generator=generator, dtype=torch.float64)
@@ -134,6 +202,15 @@ class AmmrScenario(Scenario):
             good = (inside & (self.ws.base_violation(xy, BASE_SLACK) == 0)
                     & (pos <= self.position_tolerance)
                     & (rot <= self.rotation_tolerance))
+            if self.collision is not None:  # the first branch that passes, collision-free
+                idx = good.nonzero().flatten()
+                q[idx] = self.clear_branch(cand[idx], T[todo[idx]])
+                good[idx] = torch.from_numpy(self.collision.collision_free_unchecked(
+                    torch.cat([cand[idx], q[idx]], -1).numpy()))
+                rounds += 1
+                if rounds > _LABEL_ROUNDS:
+                    raise RobkinetError(f"{self.name}: no collision-free answer found for "
+                                        f"{len(todo)} bolt(s) in {_LABEL_ROUNDS} rounds of base draws")
             base[todo[good]], arm[todo[good]] = cand[good], q[good]
             todo = todo[~good]
         return T, self._label(base, arm)
@@ -168,9 +245,10 @@ class AmmrDC(AmmrScenario):
 
     name = "ammr-dc"
 
-    def __init__(self, workstation: Workstation | None = None):
+    def __init__(self, workstation: Workstation | None = None, collide: bool = False):
         lo, hi = AMMR_BASE_LIMITS
-        super().__init__(("psi", "x", "y"), lo, hi, (True, False, False), HOME_BASE, workstation)
+        super().__init__(("psi", "x", "y"), lo, hi, (True, False, False), HOME_BASE, workstation,
+                         collide)
 
     def _label(self, base, arm):
         return base
@@ -193,8 +271,12 @@ class AmmrDC(AmmrScenario):
                            self.rotation_tolerance)
 
     def full_configuration(self, configs: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
-        """The full 9-DOF configuration ``(n, 9)`` for bases ``(n, 3)``: base + best branch."""
+        """The full 9-DOF configuration ``(n, 9)`` for bases ``(n, 3)``: base + best branch
+        (with the collision check: the first collision-free branch that passes,
+        :meth:`clear_branch`)."""
         base = configs
+        if self.collision is not None:
+            return torch.cat([base, self.clear_branch(base, targets)], -1)
         q, _, _, _ = self.best_branch(base, targets)
         return torch.cat([base, q], -1)
 
@@ -214,13 +296,13 @@ class AmmrWBC(AmmrScenario):
 
     name = "ammr-wbc"
 
-    def __init__(self, workstation: Workstation | None = None):
+    def __init__(self, workstation: Workstation | None = None, collide: bool = False):
         ammr = robot("ammr9")
         lo, hi = ammr.joint_limits
         # every arm joint spans at least one full turn: answered as (cos, sin), so no seams
         super().__init__(ammr.joint_names, lo, hi, (True, False, False, *[True] * 6),
                          (*HOME_BASE, 0.0, -math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2,
-                          0.0), workstation)
+                          0.0), workstation, collide)
 
     def _label(self, base, arm):
         return torch.cat([base, arm], -1)

@@ -94,6 +94,14 @@ class Workstation:
         limit = self.cell_radius - slack
         return torch.where(r > limit, c + (moved - c) * (limit / r), moved)
 
+    def pack_under_tool(self, clearance: float = 0.01):
+        """The pack as the collision checker sees it under a tool on its lid
+        (:class:`~robkinet.collision.ur10e.PackUnderTool`): its footprint, its top ``clearance``
+        below the flange (the lid: every bolt height is one pack's)."""
+        from ..collision.ur10e import PackUnderTool
+
+        return PackUnderTool(self.pack_size, self.pack_center, 0.0, clearance)
+
     def base_ok(self, xy: torch.Tensor) -> torch.Tensor:
         """``(...,)`` bool: outside the keep-out zone and inside the workcell."""
         c = torch.tensor(self.pack_center, dtype=xy.dtype, device=xy.device)
