@@ -4,14 +4,16 @@ C++ ``ik_LM`` with restarts, rejecting colliding answers with the same exact che
 
 Solvers, on the same held-out targets (``panda-shelf``'s, seed ``HELD_OUT_SEED``), 1 thread:
 
-* **robkinet**: ``rk.pretrained("panda-shelf").sample(T, refine=True)`` (the torch path: the
-  compiled batch-1 route does not take collision scenarios), one call per batch: at batch 1 one
-  call per target, at batch ``--batch`` one call for them all.
+* **robkinet**: ``rk.pretrained("panda-shelf").sample(T, refine=True)`` (the compiled collision
+  route, ``robkinet.methods.collision_route``: kernels for pose and limits, the batched exact
+  collision test, colliding candidates resumed past), one call per batch: at batch 1 one call
+  per target, at batch ``--batch`` one call for them all.
 * **ik_LM + reject**: ``ets.ik_LM(T, **anchors.LM)`` on the Panda URDF (roboticstoolbox's C++
   Levenberg-Marquardt, tol 5e-7, joint limits on, its own up to 100 random restarts a call),
   set up exactly as ``benchmarks/anchors.py`` does; an answer it calls a success is kept if the
-  scenario's exact checker (Pinocchio + coal, ``scn.collision.check(q, distances=False)``, the
-  cheapest exact test) finds it collision-free, else ``ik_LM`` is called again (new random
+  scenario's exact checker (Pinocchio + coal, ``scn.collision.collision_free_unchecked``, the
+  cheapest exact test: the same one robkinet's route calls) finds it collision-free, else
+  ``ik_LM`` is called again (new random
   restarts), up to ``--attempts`` calls a target. It has no batched API: a batch is a loop over
   its targets, so its time per target does not depend on the batch size.
 
@@ -54,10 +56,10 @@ def ik_lm_rejecting(ets, scn, attempts: int):
         while calls < attempts:
             calls += 1
             sol = ets.ik_LM(T, **LM)
-            q = torch.from_numpy(np.asarray(sol.q, dtype=np.float64))[None]
-            if sol.success and bool(scn.collision.check(q, distances=False).collision_free[0]):
+            q = np.asarray(sol.q, dtype=np.float64)[None]
+            if sol.success and bool(scn.collision.collision_free_unchecked(q)[0]):
                 break
-        return q[0], calls
+        return torch.from_numpy(q[0]), calls
 
     return solve
 

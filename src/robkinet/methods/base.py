@@ -167,11 +167,11 @@ class Sampler(ABC):
         refined answer still fails has its other heads refined in turn, best first, until one
         passes; a target that still fails then gets up to :data:`RESTART_ROUNDS` rounds of
         :data:`RESTARTS` refinements from random starts; and, with an exact collision checker
-        that gives distances, a target whose best head's refinement reached the pose but
-        collides and that every restart missed is refined collision-aware from that head
-        (:func:`robkinet.refine.refine_clear`, the costliest step: last). The heads are ranked
-        by the check without its collision part (each answer kept is checked whole), and every
-        refinement but the collision-aware one is the pose alone.
+        that gives distances, a target that every restart missed has the refinements of its
+        heads that reached the pose (and collide) refined again, collision-aware, best head
+        first (:func:`robkinet.refine.refine_clear`, the costliest step: last). The heads are
+        ranked by the check without its collision part (each answer kept is checked whole), and
+        every refinement but the collision-aware one is the pose alone.
 
         With ``attempts=1`` a faster route may answer instead (:meth:`_sample_fast`; a network
         sampler's is :mod:`robkinet.methods.lean`), with the same answers to rounding.
@@ -200,13 +200,12 @@ class Sampler(ABC):
                 configs[todo[passed]] = retry[passed]
                 ok[todo[passed]] = True
             if refine:
-                proposed = configs
                 configs, ok = refinement.refine_answers(self.scenario, configs, targets, ok,
                                                         clear=False)
                 if self.heads > 1:
                     self._refine_other_heads(targets, configs, ok)
                 self._refine_from_restarts(targets, configs, ok)
-                self._refine_clear(targets, proposed, configs, ok)
+                self._refine_clear(targets, configs, ok)
         return configs, ok
 
     def sample_many(self, targets, k: int, refine: bool = False
@@ -299,19 +298,31 @@ class Sampler(ABC):
             ok[todo[idx[passed]]] = True
             left[idx[passed]] = False
 
-    def _refine_clear(self, targets, proposed, configs, ok) -> None:
-        """In place, with an exact collision checker that gives distances: targets whose answer
-        still fails but reaches the pose within the limits (the best head's refinement, which
-        collides) get the collision-aware refinement from the best head's ``proposed`` answer
-        (:func:`robkinet.refine.refine_clear`), kept where it passes."""
+    def _refine_clear(self, targets, configs, ok) -> None:
+        """In place, with an exact collision checker that gives distances: for targets whose
+        answer still fails, each head in rank order whose refinement reaches the pose within the
+        limits (and so collides) is refined again from there, collision-aware
+        (:func:`robkinet.refine.refine_clear`), until one passes."""
         if not refinement.collision_aware(self.scenario):
             return
         todo = (~ok).nonzero().flatten()
         if todo.numel() == 0:
             return
-        todo = todo[refinement.reached(self.scenario, configs[todo], targets[todo])]
-        if todo.numel() == 0:
-            return
-        q, passed = refinement.refine_clear(self.scenario, proposed[todo], targets[todo])
-        configs[todo[passed]] = q[passed]
-        ok[todo[passed]] = True
+        cand = self.propose_many(targets[todo], self.heads)
+        order, _ = self.rank(cand, targets[todo], collisions=False)
+        cand = cand.gather(1, order[..., None].expand_as(cand))
+        left = torch.ones(len(todo), dtype=torch.bool, device=ok.device)
+        for j in range(cand.shape[1]):
+            idx = left.nonzero().flatten()
+            if idx.numel() == 0:
+                break
+            T = targets[todo[idx]]
+            start = refinement.refine(self.scenario, cand[idx, j], T)
+            reach = refinement.reached(self.scenario, start, T)
+            idx = idx[reach]
+            if idx.numel() == 0:
+                continue
+            q, passed = refinement.refine_clear(self.scenario, start[reach], T[reach])
+            configs[todo[idx[passed]]] = q[passed]
+            ok[todo[idx[passed]]] = True
+            left[idx[passed]] = False

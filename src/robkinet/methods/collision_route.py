@@ -12,9 +12,10 @@ resumes the kernels after it. In the order of :meth:`Sampler.sample
 1. the best head, refined (kept as proposed where it passes and its refinement does not);
 2. the other heads, refined, best first;
 3. the random restarts, refined;
-4. where the best head's refinement reached the pose but collides: the collision-aware
-   refinement from that head (:func:`robkinet.refine.refine_clear`, in torch: it needs coal's
-   distances and their gradients).
+4. for a target every candidate missed: the refinements of its heads that reached the pose
+   (and collide), best first, refined again collision-aware until one passes
+   (:func:`robkinet.refine.refine_clear`, in torch: it needs coal's distances and their
+   gradients).
 
 The answers and ``ok`` are the ordinary path's (``tests/test_collision_route.py``), except
 for a target nothing answers: its answer is the best head's refinement, or (where that misses
@@ -98,8 +99,8 @@ class CollisionRoute:
         ok[reach] = self.free(Q[reach], T[reach])
         if not refine:
             return Q, ok
-        # where the best head's refinement reached the pose but collides: the head as proposed
-        # is kept if it passes, else it is where the collision-aware refinement starts
+        # where the best head's refinement reached the pose but collides, the head as proposed
+        # is kept if it passes (as refine_answers keeps an original that passes)
         hit = np.nonzero(reach & ~ok)[0]
         if len(hit):
             B, _, _ = plan.answer(C[hit], T[hit], npdt, True, self._span(len(hit), 0, 0))
@@ -111,14 +112,32 @@ class CollisionRoute:
             Q[hit[keep]], ok[hit[keep]] = B[keep], True
         self._first_free(C, T, npdt, Q, ok, 1, plan.heads)
         self._first_free(C, T, npdt, Q, ok, plan.heads, plan.candidates)
-        todo = np.nonzero(~ok[hit])[0] if len(hit) else hit
-        if self.clear and len(todo):
-            dt = torch.float32 if npdt is np.float32 else torch.float64
-            q, passed = refinement.refine_clear(self.scenario, torch.from_numpy(B[todo]).to(dt),
-                                                torch.from_numpy(T[hit[todo]]))
-            rows = hit[todo[passed.numpy()]]
-            Q[rows], ok[rows] = q[passed].double().numpy(), True
+        if self.clear:
+            self._clear(C, T, npdt, Q, ok)
         return Q, ok
+
+    def _clear(self, C, T, npdt, Q, ok) -> None:
+        """In place: for each target not ``ok``, the refinements of its heads that reach the pose
+        (and collide), best first, refined again collision-aware until one passes
+        (``Sampler._refine_clear``)."""
+        dt = torch.float32 if npdt is np.float32 else torch.float64
+        rows = np.nonzero(~ok)[0]
+        for j in range(self.plan.heads):
+            if not len(rows):
+                return
+            q, reach, _ = self.plan.answer(C[rows], T[rows], npdt, True, self._span(len(rows), j, j + 1))
+            if j == 0:  # the head as proposed, where the kernel kept it, is no refinement
+                B, _, _ = self.plan.answer(C[rows], T[rows], npdt, True, self._span(len(rows), 0, 0))
+                reach &= ~(q == B).all(1)
+            sel = np.nonzero(reach)[0]
+            if not len(sel):
+                continue
+            second, passed = refinement.refine_clear(self.scenario, torch.from_numpy(q[sel]).to(dt),
+                                                     torch.from_numpy(T[rows[sel]]))
+            passed = passed.numpy()
+            done = rows[sel[passed]]
+            Q[done], ok[done] = second[torch.from_numpy(passed)].double().numpy(), True
+            rows = np.setdiff1d(rows, done, assume_unique=True)
 
     def _first_free(self, C, T, npdt, Q, ok, begin: int, end: int) -> None:
         """In place: each target not ``ok`` gets its first candidate of ``[begin, end)`` that
