@@ -11,6 +11,7 @@ from robkinet.experiments.comparison import (
     grid_points,
     method_config,
     run_dir,
+    table1,
     trained_run,
     tune,
 )
@@ -57,6 +58,12 @@ def test_smoke_tables_and_figures(tmp_path, capsys):
     assert all(set(METHOD_KNOBS["ddpg"]) <= set(t) for t in json.loads(
         (out / "tuning" / "planar2-ddpg.json").read_text())["trials"])
     assert "winner by epochs98" in (out / "table1.md").read_text()
+    # a subset of the methods reuses the same runs (nothing trains) and gives the same rows
+    sub = table1("planar2", 3, BUDGETS["smoke"], out, progress=False, skip_after_miss=True,
+                 methods=("ddpg", "robkinet"))
+    assert sub == [t1b["ddpg"], t1b["robkinet"]]
+    with pytest.raises(InvalidInputError, match="including ddpg"):
+        table1("planar2", 1, BUDGETS["smoke"], out, methods=("robkinet",))
     assert main(["reproduce", "table2", "--budget", "smoke", "--out", str(out),
                  "--no-progress"]) == 0
     t2 = json.loads((out / "table2.json").read_text())["rows"]

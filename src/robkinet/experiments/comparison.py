@@ -21,7 +21,7 @@ from pathlib import Path
 
 from ..checkpoint import atomic_write_json
 from ..config import TrainConfig, load_config
-from ..errors import RunDirectoryError
+from ..errors import InvalidInputError, RunDirectoryError
 from ..methods import METHOD_NAMES, TRAINABLE, make_sampler
 from ..metrics import optimisation_factor
 from ..scenarios import HELD_OUT_SEED
@@ -183,7 +183,8 @@ def _configs(scn_name: str, methods, b: Budget, out: Path, select: str,
 
 
 def table1(scn_name: str, seeds: int, b: Budget, out: Path, progress: bool = True,
-           skip_after_miss: bool = False, from_tune: Path | None = None) -> list[dict]:
+           skip_after_miss: bool = False, from_tune: Path | None = None,
+           methods: tuple[str, ...] = TRAINABLE) -> list[dict]:
     """Epochs (and steps, samples, seconds) to 98 % DRP per trainable method, mean over seeds,
     each method trained with its winner by ``epochs98`` (built-in grid, or ``from_tune``).
 
@@ -192,11 +193,14 @@ def table1(scn_name: str, seeds: int, b: Budget, out: Path, progress: bool = Tru
     stop at their first epoch at 98 % DRP. With ``skip_after_miss`` a method whose seed 0 did
     not reach 98 % DRP within its cap does not train its other seeds (its mean is undefined
     whatever they do); those seeds are listed as skipped. Seeds already trained are always
-    used."""
+    used. ``methods`` (default: every trainable one, in order) must include DDPG, which the
+    factor is measured against."""
     seeds = check_count(seeds, "seeds", minimum=1)
-    configs = _configs(scn_name, TRAINABLE, b, out, SELECT["table1"], from_tune)
+    if "ddpg" not in methods or not set(methods) <= set(TRAINABLE):
+        raise InvalidInputError(f"methods: expected trainable ones including ddpg, got {methods}")
+    configs = _configs(scn_name, methods, b, out, SELECT["table1"], from_tune)
     rows = []
-    for method in TRAINABLE:
+    for method in methods:
         cfg, tuning = configs[method]
         per, skipped = [], []
         for s in range(seeds):
