@@ -280,23 +280,13 @@ class Sampler(ABC):
     def _refine_other_heads(self, targets, configs, ok) -> None:
         """In place: for targets whose refined answer fails, refine their other heads in rank
         order (the best-ranked one was refined already) and keep the first that passes."""
-        todo = (~ok).nonzero().flatten()
-        if todo.numel() == 0:
-            return
-        cand = self.propose_many(targets[todo], self.heads)
-        order, _ = self.rank(cand, targets[todo], collisions=False)
-        cand = cand.gather(1, order[..., None].expand_as(cand))
-        left = torch.ones(len(todo), dtype=torch.bool, device=ok.device)
-        for j in range(1, cand.shape[1]):
-            idx = left.nonzero().flatten()
-            if idx.numel() == 0:
-                break
-            q, passed = refinement.refine_answers(self.scenario, cand[idx, j], targets[todo[idx]],
-                                                  torch.zeros_like(idx, dtype=torch.bool),
-                                                  clear=False)
-            configs[todo[idx[passed]]] = q[passed]
-            ok[todo[idx[passed]]] = True
-            left[idx[passed]] = False
+
+        def attempt(cand, T):
+            return refinement.refine_answers(self.scenario, cand, T,
+                                             torch.zeros(len(T), dtype=torch.bool, device=T.device),
+                                             clear=False)
+
+        self._try_heads(targets, configs, ok, 1, attempt)
 
     def _refine_clear(self, targets, configs, ok) -> None:
         """In place, with an exact collision checker that gives distances: for targets whose
@@ -305,6 +295,22 @@ class Sampler(ABC):
         (:func:`robkinet.refine.refine_clear`), until one passes."""
         if not refinement.collision_aware(self.scenario):
             return
+
+        def attempt(cand, T):
+            start = refinement.refine(self.scenario, cand, T)
+            reach = refinement.reached(self.scenario, start, T)
+            passed = torch.zeros_like(reach)
+            if bool(reach.any()):
+                start[reach], passed[reach] = refinement.refine_clear(self.scenario, start[reach],
+                                                                      T[reach])
+            return start, passed
+
+        self._try_heads(targets, configs, ok, 0, attempt)
+
+    def _try_heads(self, targets, configs, ok, first: int, attempt) -> None:
+        """In place: for targets whose answer fails, ``attempt(answers (m, out_dim), targets (m,
+        4, 4)) -> (configs, passed)`` on their heads in rank order (ranked by the check without
+        collisions) from the ``first``-ranked on, keeping each target's first that passes."""
         todo = (~ok).nonzero().flatten()
         if todo.numel() == 0:
             return
@@ -312,17 +318,11 @@ class Sampler(ABC):
         order, _ = self.rank(cand, targets[todo], collisions=False)
         cand = cand.gather(1, order[..., None].expand_as(cand))
         left = torch.ones(len(todo), dtype=torch.bool, device=ok.device)
-        for j in range(cand.shape[1]):
+        for j in range(first, cand.shape[1]):
             idx = left.nonzero().flatten()
             if idx.numel() == 0:
                 break
-            T = targets[todo[idx]]
-            start = refinement.refine(self.scenario, cand[idx, j], T)
-            reach = refinement.reached(self.scenario, start, T)
-            idx = idx[reach]
-            if idx.numel() == 0:
-                continue
-            q, passed = refinement.refine_clear(self.scenario, start[reach], T[reach])
+            q, passed = attempt(cand[idx, j], targets[todo[idx]])
             configs[todo[idx[passed]]] = q[passed]
             ok[todo[idx[passed]]] = True
             left[idx[passed]] = False
