@@ -59,10 +59,10 @@ class CollisionRoute:
     def sample(self, targets, refine: bool = False):
         """:meth:`lean.Plan.sample` with the collision check: one CPU target ``(1, 4, 4)``, or
         ``None`` (take the ordinary path)."""
-        a = lean._target(targets)
-        if a is None:
+        one = self.plan.proposed(targets)
+        if one is None:
             return None
-        cand = self.plan.propose(a)
+        a, cand = one
         Q, ok = self.answer(cand[None].astype(np.float64), a[None].astype(np.float64),
                             cand.dtype.type, refine)
         return torch.from_numpy(Q.astype(cand.dtype)), torch.from_numpy(ok)

@@ -278,13 +278,20 @@ class Plan:
     def sample(self, targets, refine: bool = False):
         """``sample(targets, refine=refine)`` for one CPU target ``(1, 4, 4)``: ``(configs
         (1, out_dim), ok (1,))``, or ``None`` — take the ordinary path."""
-        a = _target(targets)
-        if a is None:
+        one = self.proposed(targets)
+        if one is None:
             return None
-        cand = self.propose(a)  # (heads, out_dim) in the targets' dtype
+        a, cand = one  # (heads, out_dim) in the targets' dtype
         Q, ok, _ = self.answer(cand[None].astype(np.float64), a[None].astype(np.float64),
                                cand.dtype.type, refine)
         return torch.from_numpy(Q.astype(cand.dtype)), torch.from_numpy(ok)
+
+    def proposed(self, targets) -> tuple[np.ndarray, np.ndarray] | None:
+        """One CPU target ``(1, 4, 4)`` as ``(target (4, 4), every head's answer (heads,
+        out_dim))`` numpy arrays in its dtype (:meth:`propose`), or ``None`` where the fast path
+        leaves it to the ordinary one (see :func:`_target`)."""
+        a = _target(targets)
+        return None if a is None else (a, self.propose(a))
 
     def answer_batch(self, cand: torch.Tensor, targets: torch.Tensor, refine: bool = False
                      ) -> tuple[torch.Tensor, torch.Tensor]:
