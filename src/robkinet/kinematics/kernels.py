@@ -41,7 +41,7 @@ from .chains import ChainKernelSpec
 from .transforms import hat_so3
 
 __all__ = ["chain_arrays", "forward", "jacobian", "ur_ik_clamped", "check_joints",
-           "check_base_ur", "lm", "answer_batch", "rank_batch", "CHECK_COLUMNS"]
+           "check_base_ur", "lm", "answer_batch", "rank_batch", "head_answers", "CHECK_COLUMNS"]
 
 HALF_PI = math.pi / 2
 TWO_PI = 2 * math.pi
@@ -249,6 +249,46 @@ def jacobian(q, pre, rk, rk2, ra, axis, prism, index, offset, tail):
     _frames(q, pre, rk, rk2, ra, axis, prism, index, offset, tail, T, np.empty((3, 4, 4)), Z, O)
     _jac_from(T, Z, O, prism, index, J)
     return T, J
+
+
+# -- the network's bounded head (the arithmetic after numpy's atan2 and sin / tanh) -------------
+@_jit(inline=True)
+def _np_max(a, b):
+    """``np.maximum(a, b)``: NaN if either is, else ``b`` where they are equal (±0)."""
+    return a if (a > b or a != a) else b
+
+
+@_jit(inline=True)
+def _np_min(a, b):
+    """``np.minimum(a, b)``: NaN if either is, else ``b`` where they are equal (±0)."""
+    return a if (a < b or a != a) else b
+
+
+@_jit
+def head_answers(at, u, shift, shift_mid, b_mid, b_half, order, h_lo, h_hi, through, mode, lo,
+                 hi, out):
+    """``out (heads, out_dim)`` = :class:`~robkinet.nn.BoundedHead`'s answers in ``out``'s dtype,
+    clamped into ``lo``/``hi`` (``np.minimum(np.maximum(·))``, in that dtype), from the angles
+    ``at (heads, na)`` (float64 ``atan2``, rounded to float32 here) and the bounded outputs ``u
+    (heads, nb)`` (float32, ``sin`` / ``tanh`` already applied): float32 arithmetic element by
+    element as numpy's (``lean.Plan.head``'s) — the angle plus ``shift_mid`` where ``shift``,
+    ``b_mid + b_half · u``, put in output order (``out[:, j]`` = value ``order[j]``), clamped
+    into ``h_lo``/``h_hi``; ``mode`` 0: the clamped value, 1: the straight-through ``q + (clamped
+    − q)``, 2: the straight-through where ``through``, else the clamped value."""
+    na = at.shape[1]
+    for k in range(out.shape[0]):
+        for j in range(out.shape[1]):
+            i = order[j]
+            if i < na:
+                v = np.float32(at[k, i])
+                if shift[i]:
+                    v = v + shift_mid[i]
+            else:
+                v = b_mid[i - na] + b_half[i - na] * u[k, i - na]
+            c = _np_min(_np_max(v, h_lo[j]), h_hi[j])
+            if mode == 1 or (mode == 2 and through[j]):
+                c = v + (c - v)
+            out[k, j] = _np_min(_np_max(c, lo[j]), hi[j])  # c exactly, in lo's dtype
 
 
 # -- pose errors and SO(3) ---------------------------------------------------------------------

@@ -208,6 +208,23 @@ class Plan:
         self.through = np.array([a and not p for p, a in zip(head.periodic, head.angular,
                                                               strict=True)])
         self.plain_clamp = head.bound != "clamp" and tuple(head.angular) == tuple(head.periodic)
+        # the head's arithmetic after atan2 and sin / tanh in one kernel call
+        # (kernels.head_answers), where its constants are float32 as the numpy head's
+        shift_mask = np.zeros(self.n_ang, dtype=np.bool_)
+        shift_mid = np.zeros(self.n_ang, dtype=np.float32)
+        if shift:
+            shift_mask[shift] = True
+            shift_mid[shift] = self.shift_mid
+        f32 = (self.b_mid, self.b_half, self.h_lo, self.h_hi,
+               *(() if self.shift_mid is None else (self.shift_mid,)))
+        self.head_consts = None
+        if all(v.dtype == np.float32 for v in f32):
+            order = self.order if self.order is not None else np.arange(self.out_dim)
+            self.head_consts = (
+                shift_mask, shift_mid, *(np.ascontiguousarray(v) for v in (self.b_mid, self.b_half)),
+                np.ascontiguousarray(order, dtype=np.int64),
+                *(np.ascontiguousarray(v) for v in (self.h_lo, self.h_hi, self.through)),
+                0 if self.plain_clamp else 1 if head.bound == "clamp" else 2)
         # -- answers: inside the limits as each dtype holds them (Scenario.inside_limits)
         self.inward = {}
         for dt, npdt in ((torch.float32, np.float32), (torch.float64, np.float64)):
@@ -268,6 +285,11 @@ class Plan:
                              self.branch_w)
         self.lm_consts = (self.c_lo, self.c_hi, self.turn, self.rot, *self.lm_options,
                           RESTART_ITERATIONS)
+        # answer_batch's arguments after the span, before the outputs, per (dtype, refine)
+        self._fixed = {(npdt, r): (self.base_ur, r, npdt is np.float32, *self.inward64[npdt],
+                                   self.chain, *self.check_consts, *self.lm_consts)
+                       for npdt in (np.float32, np.float64) for r in (False, True)}
+        self._span1 = {}  # one target's span over all candidates, by their number
 
     def current(self, net) -> bool:
         """Whether ``net`` is the network this plan was built from, with the same parameter
@@ -281,10 +303,11 @@ class Plan:
         one = self.proposed(targets)
         if one is None:
             return None
-        a, cand = one  # (heads, out_dim) in the targets' dtype
+        a, cand = one
+        npdt = cand.dtype.type
         Q, ok, _ = self.answer(cand[None].astype(np.float64), a[None].astype(np.float64),
-                               cand.dtype.type, refine)
-        return torch.from_numpy(Q.astype(cand.dtype)), torch.from_numpy(ok)
+                               npdt, refine)
+        return torch.from_numpy(Q.astype(npdt) if npdt is np.float32 else Q), torch.from_numpy(ok)
 
     def proposed(self, targets) -> tuple[np.ndarray, np.ndarray] | None:
         """One CPU target ``(1, 4, 4)`` as ``(target (4, 4), every head's answer (heads,
@@ -326,20 +349,28 @@ class Plan:
         ok = np.empty(n, dtype=np.bool_)
         which = np.empty(n, dtype=np.int64)
         if span is None:
-            span = np.empty((n, 2), dtype=np.int64)
-            span[:, 0], span[:, 1] = 0, self.candidates
-        rest = (span, self.base_ur, bool(refine), npdt is np.float32, *self.inward64[npdt],
-                self.chain, *self.check_consts, *self.lm_consts, Q, ok, which)
+            if n == 1:  # read only by the kernel: made once
+                c = self.candidates
+                span = self._span1.get(c)
+                if span is None:
+                    span = self._span1[c] = np.array([[0, c]], dtype=np.int64)
+            else:
+                span = np.empty((n, 2), dtype=np.int64)
+                span[:, 0], span[:, 1] = 0, self.candidates
+        refine = bool(refine)
+        rest = (span, *self._fixed[npdt, refine], Q, ok, which)
         starts = self.starts(npdt)
-        parts = _split(n, torch.get_num_threads())
-        if len(parts) == 1:
+        parts = _split(n, torch.get_num_threads()) if n >= 2 * MIN_PER_THREAD else None
+        if parts is None or len(parts) == 1:
             self.k.answer_batch(C, T, starts, 0, n, *rest)
         else:  # the kernel releases the GIL: disjoint ranges of the batch in parallel
             for f in [_pool().submit(self.k.answer_batch, C, T, starts, a, b, *rest)
                       for a, b in parts]:
                 f.result()
         calls["lean"] += n
-        calls["restarts"] += int(((which >= self.heads) | ~ok).sum()) if refine else 0
+        if refine:
+            calls["restarts"] += (int(which[0] >= self.heads or not ok[0]) if n == 1 else
+                                  int(((which >= self.heads) | ~ok).sum()))
         return Q, ok, which
 
     def rank(self, cand: torch.Tensor, targets: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -356,12 +387,13 @@ class Plan:
         """Every restart round's starts, round after round (:func:`~robkinet.methods.base.restart_starts`), in
         the answers' dtype (as float64 values): ``(RESTART_ROUNDS * RESTARTS, out_dim)``."""
         key = (npdt, base.RESTART_ROUNDS)
-        if key not in self._starts:
+        got = self._starts.get(key)
+        if got is None:
             like = torch.from_numpy(np.empty((0, self.out_dim), dtype=npdt))
             s = torch.cat([base.restart_starts(self.scenario, k, like)
                            for k in range(base.RESTART_ROUNDS)])
-            self._starts[key] = np.ascontiguousarray(s.numpy(), dtype=np.float64)
-        return self._starts[key]
+            got = self._starts[key] = np.ascontiguousarray(s.numpy(), dtype=np.float64)
+        return got
 
     def propose(self, a: np.ndarray) -> np.ndarray:
         """Every head's answer ``(heads, out_dim)`` for the target ``a (4, 4)``, in ``a``'s
@@ -371,9 +403,24 @@ class Plan:
             x = w @ x + b
             if act is not None:
                 x = act(x)
-        q = self.head(x.reshape(self.heads, self.raw_dim)).astype(a.dtype, copy=False)
+        raw = x.reshape(self.heads, self.raw_dim)
         lo, hi = self.inward[a.dtype.type]
-        return np.minimum(np.maximum(q, lo), hi)
+        if self.head_consts is None:
+            q = self.head(raw).astype(a.dtype, copy=False)
+            return np.minimum(np.maximum(q, lo), hi)
+        # numpy's atan2 and sin / tanh on the arrays :meth:`head` has (the same bits), the rest
+        # of the head and the clamp into the limits in one kernel call
+        g = raw.take(self.gather, axis=1)
+        na = self.n_ang
+        at = np.arctan2(g[:, :na].astype(np.float64), g[:, na : 2 * na].astype(np.float64))
+        u = g[:, 2 * na :]
+        if self.bound == "sin":
+            u = np.sin(u)
+        elif self.bound == "tanh":
+            u = np.tanh(u)
+        out = np.empty((self.heads, self.out_dim), dtype=a.dtype)
+        self.k.head_answers(at, np.ascontiguousarray(u), *self.head_consts, lo, hi, out)
+        return out
 
     def features(self, a: np.ndarray) -> np.ndarray:
         """``Scenario.features_unchecked`` of one target, in its dtype."""
