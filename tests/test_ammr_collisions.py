@@ -132,33 +132,35 @@ def test_collision_aware_scenarios_by_spec():
 
 def test_dc_takes_a_collision_free_branch_where_one_passes():
     """ammr-dc#collide's arm: wherever some IK branch reaches the bolt within the limits and
-    clear of everything, the one it takes is such a branch (brute force over all 8)."""
+    clear of everything (brute force over all 8), the one it takes is such a branch, by the
+    compiled best branch (``full_configuration``) and by torch (``clear_branch``) alike."""
     from robkinet.kinematics import invert, pose_error
     from robkinet.kinematics.ur_ik import ur_ik_clamped
 
     scn = rk.scenario("ammr-dc#collide")
-    T = scn.ws.sample_bolts(400, torch.Generator().manual_seed(5))
+    n = 400
+    T = scn.ws.sample_bolts(n, torch.Generator().manual_seed(5))
     g = torch.Generator().manual_seed(6)
-    u = torch.rand(400, 3, generator=g, dtype=torch.float64)
+    u = torch.rand(n, 3, generator=g, dtype=torch.float64)
     bearing, rho = 2 * np.pi * u[:, 0], 0.4 + 0.8 * u[:, 1]
     xy = T[:, :2, 3] + rho[:, None] * torch.stack([bearing.cos(), bearing.sin()], -1)
     base = torch.cat([(2 * u[:, 2:] - 1) * np.pi, xy], -1)
-    q = scn.full_configuration(base, T)
-    assert torch.equal(q[:, 3:], scn.clear_branch(base, T))
-    Q, _ = ur_ik_clamped(scn.arm, invert(scn.robot.mount_pose(base)) @ T)
-    pos, rot = pose_error(scn.arm.forward_unchecked(Q), (invert(scn.robot.mount_pose(base)) @ T)[:, None])
+    T_local = invert(scn.robot.mount_pose(base)) @ T
+    Q, _ = ur_ik_clamped(scn.arm, T_local)
+    pos, rot = pose_error(scn.arm.forward_unchecked(Q), T_local[:, None])
     lo, hi = scn.arm.limits_like(Q)
     passes = ((Q >= lo) & (Q <= hi)).all(-1) & (pos <= 1e-3) & (rot <= np.radians(1.0))
     free = scn.collision.collision_free(torch.cat([base[:, None].expand(-1, 8, 3), Q], -1).reshape(-1, 9))
-    some = (passes & free.view(400, 8)).any(-1)
-    taken = scn.collision.collision_free(q)
-    res = scn.check(base, T)
-    assert torch.equal(res.ok, some & res.in_limits)
-    assert bool(taken[some].all())
-    plain_q = rk.scenario("ammr-dc").full_configuration(base, T)
-    moved = (plain_q != q).any(-1)
-    assert bool(moved.any()) and bool(taken[moved].all())  # another branch where the best collides
-    assert torch.equal(plain_q[~moved], q[~moved])
+    some = (passes & free.view(n, 8)).any(-1)
+    assert 0.05 < float(some.double().mean()) < 0.95
+    plain = rk.scenario("ammr-dc").full_configuration(base, T)
+    assert bool((passes.any(-1) & ~scn.collision.collision_free(plain)).any())  # the best one collides
+    for q in (scn.full_configuration(base, T), torch.cat([base, scn.clear_branch(base, T)], -1)):
+        taken = scn.collision.collision_free(q)
+        assert torch.equal(taken & passes.any(-1), some)
+        p, r = pose_error(scn.arm.forward_unchecked(q[:, 3:]), T_local)
+        assert bool(((p <= 1e-3) & (r <= np.radians(1.0)))[some].all())
+    assert torch.equal(scn.check(base, T).ok, some & scn.check(base, T, collisions=False).ok)
 
 
 @pytest.mark.parametrize("name", ["ammr-dc", "ammr-wbc"])

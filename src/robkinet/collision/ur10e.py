@@ -260,7 +260,6 @@ class AmmrChecker:
         self.pair_names = tuple(names)
         self._T_mount_arm = _pose((0.0, 0.0, 0.0), ARM_BASE)
         self._bodies = [(_pose(p, r), torch.tensor(axis, dtype=torch.float64)) for _, p, r, axis in BODIES]
-        self._flange_row = self._flange_height_constants()
         self._build_pinocchio()
 
     # -- kinematics -------------------------------------------------------------------------
@@ -300,31 +299,19 @@ class AmmrChecker:
         local = torch.stack([g[2] for g in self.geometries])
         return links[:, index] @ local
 
-    def _flange_height_constants(self):
-        """The flange's height as a row vector through the chain: ``e_zᵀ`` times the mount and
-        each body's offset (the turns are applied per row), then the flange's position."""
-        mount = torch.eye(4, dtype=torch.float64)
-        mount[2, 3] = self.mount_height
-        row = (mount @ self._T_mount_arm)[2].numpy()  # the base's planar motion keeps z
-        offsets = [offset.numpy() for offset, _ in self._bodies]
-        axes = [int(np.argmax(np.abs(axis.numpy()))) for _, axis in self._bodies]
-        assert all(np.array_equal(axis.numpy(), np.eye(3)[k]) for (_, axis), k
-                   in zip(self._bodies, axes, strict=True))
-        return row, offsets, axes, _pose(*FLANGE)[:, 3].numpy()
-
     def flange_height(self, q: np.ndarray) -> np.ndarray:
         """``q (n, 9)`` float64 numpy (validated) → ``(n,)``: the flange's height above the floor
-        (:meth:`flange_pose`'s z, by row-vector products in numpy: ~0.1 µs a row)."""
-        row, offsets, axes, flange = self._flange_row
-        r = np.broadcast_to(row, (len(q), 4))
-        for k, (offset, axis) in enumerate(zip(offsets, axes, strict=True)):
-            r = r @ offset
-            c, s = np.cos(q[:, 3 + k]), np.sin(q[:, 3 + k])
-            i, j = (axis + 1) % 3, (axis + 2) % 3  # the turn's plane: (x, y) about z, (z, x) about y
-            ri, rj = r[:, i].copy(), r[:, j].copy()
-            r = r.copy()
-            r[:, i], r[:, j] = ri * c + rj * s, rj * c - ri * s
-        return r @ flange
+        (:meth:`flange_pose`'s z, to ~1e-15 m), in closed form: the base's planar motion, its turn
+        and the shoulder's (about z) leave it be; the shoulder lift, elbow and wrist 1 turn about
+        parallel axes (the DH ``d1 + a2 sin q2 + a3 sin(q2 + q3) − d5 cos q234``) and wrist 2
+        tilts the tool's ``d6`` (``− d6 sin q5 sin q234``)."""
+        d1, a2, a3, d5, d6 = self._flange_terms
+        q234 = q[:, 4] + q[:, 5] + q[:, 6]
+        return (self.mount_height + d1 + a2 * np.sin(q[:, 4]) + a3 * np.sin(q[:, 4] + q[:, 5])
+                - d5 * np.cos(q234) - d6 * np.sin(q[:, 7]) * np.sin(q234))
+
+    #: :meth:`flange_height`'s lengths from :data:`BODIES` and :data:`FLANGE`: d1, a2, a3, d5, d6
+    _flange_terms = (BODIES[0][1][2], -BODIES[2][1][2], -BODIES[3][1][2], BODIES[5][1][2], FLANGE[0][1])
 
     # -- Pinocchio's model of the same primitives --------------------------------------------
     def _build_pinocchio(self) -> None:

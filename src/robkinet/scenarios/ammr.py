@@ -48,6 +48,7 @@ from __future__ import annotations
 import math
 from abc import abstractmethod
 
+import numpy as np
 import torch
 
 from ..errors import InvalidInputError, RobkinetError
@@ -244,6 +245,7 @@ class AmmrDC(AmmrScenario):
     """Decoupled control: the network picks the base; the closed-form IK does the arm."""
 
     name = "ammr-dc"
+    _branch_kernel = None  # _kernel_branch_args's, made on first use
 
     def __init__(self, workstation: Workstation | None = None, collide: bool = False):
         lo, hi = AMMR_BASE_LIMITS
@@ -276,9 +278,82 @@ class AmmrDC(AmmrScenario):
         :meth:`clear_branch`)."""
         base = configs
         if self.collision is not None:
-            return torch.cat([base, self.clear_branch(base, targets)], -1)
+            return torch.cat([base, self._clear_branch(base, targets)], -1)
         q, _, _, _ = self.best_branch(base, targets)
         return torch.cat([base, q], -1)
+
+    def _clear_branch(self, base: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+        """:meth:`clear_branch`'s rule, in the compiled kernels where numba is installed
+        (:func:`~robkinet.kinematics.kernels.ur_ik_clamped` and
+        :func:`~robkinet.kinematics.kernels.check_joints` per target, ~10 µs, against the torch
+        IK's ~40 µs a target at batch 1,000 and ~8 ms at batch 1): of the branches that pass
+        (limits, 1 mm, 1°), by cost, the first that is collision-free, else the first that
+        passes, else the kernels' best branch (:func:`~robkinet.kinematics.kernels.check_base_ur`'s).
+        Either way the arm is a passing collision-free branch wherever one exists; which one
+        may differ between the two (the exact IK solutions' costs differ by rounding alone)."""
+        fast = self._kernel_branch_args()
+        if fast is None or base.requires_grad or not len(base):
+            return self.clear_branch(base, targets)
+        k, best_args, ik_args, check_args, mount_inverse, w = fast
+        B = np.ascontiguousarray(base.detach().cpu().numpy(), dtype=np.float64)
+        T = np.ascontiguousarray(targets.detach().cpu().numpy(), dtype=np.float64)
+        n = len(B)
+        # the targets in the arm's mount frame: mount⁻¹ · P(ψ, x, y)⁻¹ · T
+        c, s = np.cos(B[:, 0, None]), np.sin(B[:, 0, None])
+        X = T.copy()
+        X[:, 0, 3] -= B[:, 1]
+        X[:, 1, 3] -= B[:, 2]
+        r0, r1 = X[:, 0].copy(), X[:, 1].copy()
+        X[:, 0], X[:, 1] = c * r0 + s * r1, c * r1 - s * r0
+        Tl = mount_inverse @ X
+        cand = np.empty((n, 8, 6))
+        rank = np.full((n, 8), -1, dtype=np.int64)  # passing branches by cost, then -1
+        for i in range(n):
+            Q = k.ur_ik_clamped(np.ascontiguousarray(Tl[i]), *ik_args)
+            out = k.check_joints(Q, np.ascontiguousarray(Tl[i]), *check_args)
+            passing = np.nonzero(out[:, 0] > 0)[0]
+            if len(passing):
+                cost = out[passing, 1] + w * out[passing, 2]
+                cand[i, :len(passing)] = Q[passing[np.argsort(cost, kind="stable")]]
+                rank[i, :len(passing)] = 1
+            else:
+                cand[i, 0] = k.check_base_ur(B[i:i + 1], T[i], *best_args)[0, 4:]
+        arm = cand[:, 0].copy()
+        todo = np.nonzero(rank[:, 0] >= 0)[0]
+        for j in range(8):
+            if not len(todo):
+                break
+            free = self.collision.collision_free_unchecked(np.concatenate([B[todo], cand[todo, j]], 1))
+            arm[todo[free]] = cand[todo[free], j]
+            todo = todo[~free]
+            todo = todo[rank[todo, j + 1] >= 0] if j < 7 else todo[:0]
+        return torch.from_numpy(arm).to(dtype=base.dtype, device=base.device)
+
+    def _kernel_branch_args(self):
+        """The kernels and their constant arguments for :meth:`_clear_branch`, made once, or
+        ``None`` (no numba, or no kernel form)."""
+        if self._branch_kernel is None:
+            self._branch_kernel = False
+            spec = self.kernel_spec()
+            try:
+                from ..kinematics import kernels
+            except Exception:  # noqa: BLE001 - numba is an optional extra (or a broken install)
+                spec = None
+            if spec is not None:
+                arm = spec.arm
+                as64 = lambda x: np.ascontiguousarray(np.array(x, dtype=np.float64))  # noqa: E731
+                dh = torch.tensor(arm.dh, dtype=torch.float64).view(3, 6)
+                dh = as64(torch.stack([dh[0], dh[1], torch.cos(dh[2]), torch.sin(dh[2])]).numpy())
+                chain, mount = kernels.chain_arrays(arm.chain), as64(np.reshape(arm.mount, (4, 4)))
+                a_lo, a_hi = as64(arm.chain.lower), as64(arm.chain.upper)
+                ptol, rtol = float(spec.position_tolerance), float(spec.rotation_tolerance)
+                best = (*chain, a_lo, a_hi, dh, mount, as64(self.lower.numpy()),
+                        as64(self.upper.numpy()), as64(spec.region), ptol, rtol,
+                        as64(spec.loss_weights), float(arm.rotation_weight))
+                check = (*chain, a_lo, a_hi, np.zeros(0), ptol, rtol, as64([1.0, 0.0, 0.0]))
+                self._branch_kernel = (kernels, best, (dh,), check, np.linalg.inv(mount),
+                                       float(arm.rotation_weight))
+        return self._branch_kernel or None
 
     def kernel_spec(self):
         arm, robot = self.arm, self.robot
