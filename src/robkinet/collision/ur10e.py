@@ -30,6 +30,17 @@ link against every obstacle of the :class:`~.scene.Scene`, whose poses are in th
 The battery-task simulation (``robkinet reproduce tasks``) judges every planned and executed arm
 pose with this checker: the arm and the base against the pack being worked on and its
 neighbours, and the arm against itself and the base.
+
+Two ways to the same answer: :meth:`AmmrChecker.check` runs coal's collision (and distance)
+test on every pair in turn, hundreds of µs a row; :meth:`AmmrChecker.collision_free` builds once a
+Pinocchio model of the same bodies (:attr:`AmmrChecker.model`: the base as prismatic x, y and
+revolute z joints, the arm's six joints at :data:`BODIES`' offsets; :attr:`AmmrChecker.geometry_model`:
+the same primitives, obstacles and pairs) and tests a whole batch in one call into C++ with
+Pinocchio's broad-phase manager (~5 µs a row; tested to agree row for row).
+
+The AMMR scenarios' collision-aware variants (``ammr-dc#collide``) check the pack the tool works
+on as a :class:`PackUnderTool`: a box whose top follows the flange, 1 cm below it (each target's
+bolt is on its own lid height, and an answer that reaches a bolt has its flange there).
 """
 
 from __future__ import annotations
