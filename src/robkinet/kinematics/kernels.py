@@ -49,10 +49,11 @@ TWO_PI = 2 * math.pi
 #: loss; :func:`check_base_ur` appends the chosen arm branch (6 values)
 CHECK_COLUMNS = 4
 #: scratch 4 x 4s of a workspace (``S (SCRATCH, 4, 4)``, made once per batch and passed down, so
-#: that no kernel allocates per target): 0-2 FK, 3 the LM's pose, 4 the checked pose, 5-7 the
-#: residual's rotation, [x]× and left Jacobian, 8-11 the mounted base's frames, 12-16 the UR
-#: closed form, 17 the LM's current point's pose
-SCRATCH = 18
+#: that no kernel allocates per target): 3 the LM's pose, 5-7 the residual's rotation, [x]× and
+#: left Jacobian, 8-11 the mounted base's frames, 12-16 the UR closed form (0-2, 4: unused)
+SCRATCH = 17
+#: a placeholder pose (12 values) where none is known
+_NO_POSE = (1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0)
 
 
 def _cache_dir_fallback() -> None:
@@ -103,24 +104,48 @@ def chain_arrays(spec: ChainKernelSpec) -> tuple[np.ndarray, ...]:
 
 
 # -- 4 x 4 rigid transforms ------------------------------------------------------------------
+@_jit
+def _pack(pre, rk, rk2, ra, axis, prism, index, offset, tail):
+    """A chain's arrays (``*chain``) packed in one ``(m + 1, 39)`` array, so that the hot loops
+    pass one array instead of nine (each array argument of a compiled helper costs reference
+    counting on every call): row ``j < m`` = ``pre[j]``'s top 3 x 4 (0–11), ``rk[j]`` (12–20),
+    ``rk2[j]`` (21–29), ``ra[j]`` (30–32), ``axis[j]`` (33–35), prismatic (36), index (37),
+    offset (38); row ``m`` = ``tail``'s top 3 x 4. The same values: the same bits."""
+    m = pre.shape[0]
+    G = np.zeros((m + 1, 39))
+    for j in range(m):
+        for r in range(3):
+            for c in range(4):
+                G[j, 4 * r + c] = pre[j, r, c]
+            for c in range(3):
+                G[j, 12 + 3 * r + c] = rk[j, r, c]
+                G[j, 21 + 3 * r + c] = rk2[j, r, c]
+            G[j, 30 + r] = ra[j, r]
+            G[j, 33 + r] = axis[j, r]
+        G[j, 36] = 1.0 if prism[j] else 0.0
+        G[j, 37] = index[j]
+        G[j, 38] = offset[j]
+    for r in range(3):
+        for c in range(4):
+            G[m, 4 * r + c] = tail[r, c]
+    return G
+
+
 @_jit(inline=True)
-def _joint(j, x, pre, rk, rk2, ra, prism):
+def _joint(G, j, x):
     """Joint ``j``'s transform at coordinate ``x``, ``pre[j] · motion(x)``, as the 12 values
     of its top 3 x 4 rows (row by row: they stay in registers)."""
-    if prism[j]:
-        return (pre[j, 0, 0], pre[j, 0, 1], pre[j, 0, 2], pre[j, 0, 3] + x * ra[j, 0],
-                pre[j, 1, 0], pre[j, 1, 1], pre[j, 1, 2], pre[j, 1, 3] + x * ra[j, 1],
-                pre[j, 2, 0], pre[j, 2, 1], pre[j, 2, 2], pre[j, 2, 3] + x * ra[j, 2])
+    if G[j, 36] != 0.0:
+        return (G[j, 0], G[j, 1], G[j, 2], G[j, 3] + x * G[j, 30],
+                G[j, 4], G[j, 5], G[j, 6], G[j, 7] + x * G[j, 31],
+                G[j, 8], G[j, 9], G[j, 10], G[j, 11] + x * G[j, 32])
     s, c1 = math.sin(x), 1.0 - math.cos(x)
-    return (pre[j, 0, 0] + s * rk[j, 0, 0] + c1 * rk2[j, 0, 0],
-            pre[j, 0, 1] + s * rk[j, 0, 1] + c1 * rk2[j, 0, 1],
-            pre[j, 0, 2] + s * rk[j, 0, 2] + c1 * rk2[j, 0, 2], pre[j, 0, 3],
-            pre[j, 1, 0] + s * rk[j, 1, 0] + c1 * rk2[j, 1, 0],
-            pre[j, 1, 1] + s * rk[j, 1, 1] + c1 * rk2[j, 1, 1],
-            pre[j, 1, 2] + s * rk[j, 1, 2] + c1 * rk2[j, 1, 2], pre[j, 1, 3],
-            pre[j, 2, 0] + s * rk[j, 2, 0] + c1 * rk2[j, 2, 0],
-            pre[j, 2, 1] + s * rk[j, 2, 1] + c1 * rk2[j, 2, 1],
-            pre[j, 2, 2] + s * rk[j, 2, 2] + c1 * rk2[j, 2, 2], pre[j, 2, 3])
+    return (G[j, 0] + s * G[j, 12] + c1 * G[j, 21], G[j, 1] + s * G[j, 13] + c1 * G[j, 22],
+            G[j, 2] + s * G[j, 14] + c1 * G[j, 23], G[j, 3],
+            G[j, 4] + s * G[j, 15] + c1 * G[j, 24], G[j, 5] + s * G[j, 16] + c1 * G[j, 25],
+            G[j, 6] + s * G[j, 17] + c1 * G[j, 26], G[j, 7],
+            G[j, 8] + s * G[j, 18] + c1 * G[j, 27], G[j, 9] + s * G[j, 19] + c1 * G[j, 28],
+            G[j, 10] + s * G[j, 20] + c1 * G[j, 29], G[j, 11])
 
 
 @_jit(inline=True)
@@ -139,11 +164,8 @@ def _tmul(A, B):
 
 
 @_jit(inline=True)
-def _tail_mul_into(F, tail, T):
-    """``T`` (4 x 4) = ``F`` (12 values) times the 4 x 4 transform ``tail``."""
-    B = (tail[0, 0], tail[0, 1], tail[0, 2], tail[0, 3], tail[1, 0], tail[1, 1], tail[1, 2],
-         tail[1, 3], tail[2, 0], tail[2, 1], tail[2, 2], tail[2, 3])
-    P = _tmul(F, B)
+def _store(P, T):
+    """``T`` (4 x 4) = the transform of the 12 values ``P``."""
     T[0, 0], T[0, 1], T[0, 2], T[0, 3] = P[0], P[1], P[2], P[3]
     T[1, 0], T[1, 1], T[1, 2], T[1, 3] = P[4], P[5], P[6], P[7]
     T[2, 0], T[2, 1], T[2, 2], T[2, 3] = P[8], P[9], P[10], P[11]
@@ -181,60 +203,66 @@ def _inverse(A, out):
 
 
 @_jit(inline=True)
-def _fk(q, pre, rk, rk2, ra, prism, index, offset, tail, T, S):
-    """``T`` = the chain's end pose at ``q`` (``S``: the workspace's scratch, unused: the
-    product is kept in registers)."""
-    F = _joint(0, q[index[0]] + offset[0], pre, rk, rk2, ra, prism)
-    for j in range(1, pre.shape[0]):
-        F = _tmul(F, _joint(j, q[index[j]] + offset[j], pre, rk, rk2, ra, prism))
-    _tail_mul_into(F, tail, T)
+def _fk(Q, i, G):
+    """The end pose of the packed chain ``G`` (:func:`_pack`) at ``Q[i]``, as 12 values
+    (:func:`_joint`'s)."""
+    m = G.shape[0] - 1
+    F = _joint(G, 0, Q[i, int(G[0, 37])] + G[0, 38])
+    for j in range(1, m):
+        F = _tmul(F, _joint(G, j, Q[i, int(G[j, 37])] + G[j, 38]))
+    return _tmul(F, (G[m, 0], G[m, 1], G[m, 2], G[m, 3], G[m, 4], G[m, 5], G[m, 6], G[m, 7],
+                     G[m, 8], G[m, 9], G[m, 10], G[m, 11]))
 
 
 @_jit(inline=True)
-def _frames(q, pre, rk, rk2, ra, axis, prism, index, offset, tail, T, S, Z, O):  # noqa: E741
-    """``T`` = the end pose, as :func:`_fk` computes it (the same operations: the same bits),
-    and every joint's axis ``Z (m, 3)`` and origin ``O (m, 3)`` in the base frame (what
-    :func:`_jac_from` needs)."""
-    F = _joint(0, q[index[0]] + offset[0], pre, rk, rk2, ra, prism)
-    for j in range(pre.shape[0]):
+def _frames(Q, i, G, ZO):
+    """:func:`_fk` (the same operations: the same bits), and every joint's axis ``ZO[j, :3]``
+    and origin ``ZO[j, 3:]`` in the base frame (what :func:`_jac_from` needs)."""
+    m = G.shape[0] - 1
+    F = _joint(G, 0, Q[i, int(G[0, 37])] + G[0, 38])
+    for j in range(m):
         if j > 0:
-            F = _tmul(F, _joint(j, q[index[j]] + offset[j], pre, rk, rk2, ra, prism))
+            F = _tmul(F, _joint(G, j, Q[i, int(G[j, 37])] + G[j, 38]))
         # the joint's motion leaves its axis fixed: in the base frame it is R_j a_j through
         # the frame's origin
-        a0, a1, a2 = axis[j, 0], axis[j, 1], axis[j, 2]
-        Z[j, 0] = F[0] * a0 + F[1] * a1 + F[2] * a2
-        Z[j, 1] = F[4] * a0 + F[5] * a1 + F[6] * a2
-        Z[j, 2] = F[8] * a0 + F[9] * a1 + F[10] * a2
-        O[j, 0], O[j, 1], O[j, 2] = F[3], F[7], F[11]
-    _tail_mul_into(F, tail, T)
+        a0, a1, a2 = G[j, 33], G[j, 34], G[j, 35]
+        ZO[j, 0] = F[0] * a0 + F[1] * a1 + F[2] * a2
+        ZO[j, 1] = F[4] * a0 + F[5] * a1 + F[6] * a2
+        ZO[j, 2] = F[8] * a0 + F[9] * a1 + F[10] * a2
+        ZO[j, 3], ZO[j, 4], ZO[j, 5] = F[3], F[7], F[11]
+    return _tmul(F, (G[m, 0], G[m, 1], G[m, 2], G[m, 3], G[m, 4], G[m, 5], G[m, 6], G[m, 7],
+                     G[m, 8], G[m, 9], G[m, 10], G[m, 11]))
 
 
 @_jit(inline=True)
-def _jac_from(T, Z, O, prism, index, J):  # noqa: E741
-    """``J (6, dof)`` = the geometric Jacobian (linear rows first) from :func:`_frames`'
-    ``T``, ``Z``, ``O``."""
+def _jac_from(P, ZO, G, J):
+    """``J (6, dof)`` = the geometric Jacobian (linear rows first) from :func:`_frames`' pose
+    ``P`` and ``ZO``."""
     for r in range(6):
         for c in range(J.shape[1]):
             J[r, c] = 0.0
-    for j in range(Z.shape[0]):
-        c = index[j]
-        if prism[j]:
+    px, py, pz = P[3], P[7], P[11]
+    for j in range(G.shape[0] - 1):
+        c = int(G[j, 37])
+        if G[j, 36] != 0.0:
             for r in range(3):
-                J[r, c] += Z[j, r]
+                J[r, c] += ZO[j, r]
         else:
-            vx, vy, vz = T[0, 3] - O[j, 0], T[1, 3] - O[j, 1], T[2, 3] - O[j, 2]
-            J[0, c] += Z[j, 1] * vz - Z[j, 2] * vy
-            J[1, c] += Z[j, 2] * vx - Z[j, 0] * vz
-            J[2, c] += Z[j, 0] * vy - Z[j, 1] * vx
+            vx, vy, vz = px - ZO[j, 3], py - ZO[j, 4], pz - ZO[j, 5]
+            J[0, c] += ZO[j, 1] * vz - ZO[j, 2] * vy
+            J[1, c] += ZO[j, 2] * vx - ZO[j, 0] * vz
+            J[2, c] += ZO[j, 0] * vy - ZO[j, 1] * vx
             for r in range(3):
-                J[3 + r, c] += Z[j, r]
+                J[3 + r, c] += ZO[j, r]
 
 
 @_jit
 def forward(q, pre, rk, rk2, ra, axis, prism, index, offset, tail):
     """The end pose ``(4, 4)`` of the chain ``(pre, …, tail)`` at ``q (dof,)``."""
     T = np.empty((4, 4))
-    _fk(q, pre, rk, rk2, ra, prism, index, offset, tail, T, np.empty((3, 4, 4)))
+    Q = np.empty((1, q.shape[0]))
+    Q[0, :] = q
+    _store(_fk(Q, 0, _pack(pre, rk, rk2, ra, axis, prism, index, offset, tail)), T)
     return T
 
 
@@ -244,10 +272,13 @@ def jacobian(q, pre, rk, rk2, ra, axis, prism, index, offset, tail):
     (:meth:`~robkinet.kinematics.Chain.jacobian`'s convention)."""
     T = np.empty((4, 4))
     J = np.empty((6, q.shape[0]))
-    Z = np.empty((pre.shape[0], 3))
-    O = np.empty((pre.shape[0], 3))  # noqa: E741
-    _frames(q, pre, rk, rk2, ra, axis, prism, index, offset, tail, T, np.empty((3, 4, 4)), Z, O)
-    _jac_from(T, Z, O, prism, index, J)
+    ZO = np.empty((pre.shape[0], 6))
+    Q = np.empty((1, q.shape[0]))
+    Q[0, :] = q
+    G = _pack(pre, rk, rk2, ra, axis, prism, index, offset, tail)
+    P = _frames(Q, 0, G, ZO)
+    _store(P, T)
+    _jac_from(P, ZO, G, J)
     return T, J
 
 
@@ -294,7 +325,8 @@ def head_answers(at, u, shift, shift_mid, b_mid, b_half, order, h_lo, h_hi, thro
 # -- pose errors and SO(3) ---------------------------------------------------------------------
 @_jit(inline=True)
 def _position_error(A, B):
-    dx, dy, dz = A[0, 3] - B[0, 3], A[1, 3] - B[1, 3], A[2, 3] - B[2, 3]
+    """The distance of the pose ``A`` (12 values) from ``B (4, 4)``."""
+    dx, dy, dz = A[3] - B[0, 3], A[7] - B[1, 3], A[11] - B[2, 3]
     return math.sqrt(dx * dx + dy * dy + dz * dz)
 
 
@@ -307,8 +339,8 @@ def _angle(r00, r11, r22, w0, w1, w2):
 
 @_jit(inline=True)
 def _dot_cols(A, B, i, j):
-    """``(A_Rᵀ B_R)[i, j]``."""
-    return A[0, i] * B[0, j] + A[1, i] * B[1, j] + A[2, i] * B[2, j]
+    """``(A_Rᵀ B_R)[i, j]`` of the pose ``A`` (12 values) and ``B (4, 4)``."""
+    return A[i] * B[0, j] + A[4 + i] * B[1, j] + A[8 + i] * B[2, j]
 
 
 @_jit(inline=True)
@@ -445,36 +477,33 @@ def check_joints(Q, T, pre, rk, rk2, ra, axis, prism, index, offset, tail, lo, h
     ``position + w[0]·rotation + w[1]·limit violation + w[2]·region violation``.
     """
     out = np.empty((Q.shape[0], 4))
-    _check_joints(Q, T, pre, rk, rk2, ra, prism, index, offset, tail, lo, hi, region, ptol,
-                  rtol, w, out, np.empty((5, 4, 4)))
+    _check_joints(Q, T, _pack(pre, rk, rk2, ra, axis, prism, index, offset, tail), lo, hi,
+                  region, ptol, rtol, w, out, False, _NO_POSE)
     return out
 
 
 @_jit(inline=True)
-def _check_joints(Q, T, pre, rk, rk2, ra, prism, index, offset, tail, lo, hi, region, ptol,
-                  rtol, w, out, S):
-    """:func:`check_joints` into ``out`` (its first 4 columns), with the scratch 4 x 4s
-    ``S[0:5]``."""
-    Tq = S[4]
+def _check_joints(Q, T, G, lo, hi, region, ptol, rtol, w, out, known, P0):
+    """:func:`check_joints` of the packed chain ``G`` into ``out`` (its first 4 columns); with
+    ``known``, ``P0`` is the pose of ``Q[0]`` (the bits FK gives), not computed again."""
     for i in range(Q.shape[0]):
-        _fk(Q[i], pre, rk, rk2, ra, prism, index, offset, tail, Tq, S)
-        _check_row(Q[i], Tq, T, lo, hi, region, ptol, rtol, w, out, i)
-
-
-@_jit(inline=True)
-def _check_row(q, Tq, T, lo, hi, region, ptol, rtol, w, out, i):
-    """``out[i, :4]`` = :func:`check_joints`' row of ``q`` whose pose is ``Tq``."""
-    pos, rot = _position_error(Tq, T), _rotation_error(Tq, T)
-    inside, viol = _limits(q, lo, hi)
-    ok = inside and pos <= ptol and (rtol < 0 or rot <= rtol)
-    loss = pos + w[0] * rot + w[1] * viol
-    if region.shape[0]:
-        ok = ok and _region_ok(q[1], q[2], region)
-        loss += w[2] * _region_violation(q[1], q[2], region)
-    out[i, 0] = 1.0 if ok else 0.0
-    out[i, 1] = pos
-    out[i, 2] = rot
-    out[i, 3] = loss
+        P = P0 if known and i == 0 else _fk(Q, i, G)
+        pos, rot = _position_error(P, T), _rotation_error(P, T)
+        inside, viol = True, 0.0
+        for j in range(Q.shape[1]):  # _limits
+            v = Q[i, j]
+            if not (v >= lo[j] and v <= hi[j]):
+                inside = False
+            viol += max(lo[j] - v, 0.0) + max(v - hi[j], 0.0)
+        ok = inside and pos <= ptol and (rtol < 0 or rot <= rtol)
+        loss = pos + w[0] * rot + w[1] * viol
+        if region.shape[0]:
+            ok = ok and _region_ok(Q[i, 1], Q[i, 2], region)
+            loss += w[2] * _region_violation(Q[i, 1], Q[i, 2], region)
+        out[i, 0] = 1.0 if ok else 0.0
+        out[i, 1] = pos
+        out[i, 2] = rot
+        out[i, 3] = loss
 
 
 @_jit
@@ -570,18 +599,18 @@ def check_base_ur(B, T, pre, rk, rk2, ra, axis, prism, index, offset, tail, arm_
     ``lo``/``hi`` and ``region``; loss as :func:`check_joints`'s (``w[1]`` unused).
     """
     out = np.empty((B.shape[0], 4 + 6))
-    _check_base_ur(B, T, pre, rk, rk2, ra, prism, index, offset, tail, arm_lo, arm_hi, dh,
-                   mount, lo, hi, region, ptol, rtol, w, branch_weight, out,
+    _check_base_ur(B, T, _pack(pre, rk, rk2, ra, axis, prism, index, offset, tail), arm_lo,
+                   arm_hi, dh, mount, lo, hi, region, ptol, rtol, w, branch_weight, out,
                    np.empty((SCRATCH, 4, 4)), np.empty((8, 6)))
     return out
 
 
 @_jit
-def _check_base_ur(B, T, pre, rk, rk2, ra, prism, index, offset, tail, arm_lo, arm_hi, dh, mount,
-                   lo, hi, region, ptol, rtol, w, branch_weight, out, S, Q):
-    """:func:`check_base_ur` into ``out``, with the scratch 4 x 4s ``S`` (:data:`SCRATCH`)
-    and ``Q (8, 6)`` (the arm's branches)."""
-    P, M, Mi, Tl, Tq = S[8], S[9], S[10], S[11], S[4]
+def _check_base_ur(B, T, Ga, arm_lo, arm_hi, dh, mount, lo, hi, region, ptol, rtol, w,
+                   branch_weight, out, S, Q):
+    """:func:`check_base_ur` of the packed arm chain ``Ga`` into ``out``, with the scratch 4 x
+    4s ``S`` (:data:`SCRATCH`) and ``Q (8, 6)`` (the arm's branches)."""
+    P, M, Mi, Tl = S[8], S[9], S[10], S[11]
     for i in range(B.shape[0]):
         psi, x, y = B[i, 0], B[i, 1], B[i, 2]
         c, s = math.cos(psi), math.sin(psi)
@@ -595,8 +624,8 @@ def _check_base_ur(B, T, pre, rk, rk2, ra, prism, index, offset, tail, arm_lo, a
         _ur_ik(Tl, dh, Q, S)
         best, bcost, bpos, brot, bin_ = 0, np.inf, 0.0, 0.0, False
         for b in range(8):
-            _fk(Q[b], pre, rk, rk2, ra, prism, index, offset, tail, Tq, S)
-            pos, rot = _position_error(Tq, Tl), _rotation_error(Tq, Tl)
+            Pq = _fk(Q, b, Ga)
+            pos, rot = _position_error(Pq, Tl), _rotation_error(Pq, Tl)
             inside, _ = _limits(Q[b], arm_lo, arm_hi)
             cost = pos + branch_weight * rot if inside else np.inf
             if b == 0 or cost < bcost:  # the first least (torch's argmin)
@@ -715,13 +744,6 @@ def _project(q, lo, hi, turn, region):
 
 
 @_jit(inline=True)
-def _copy_pose(T, out):
-    for r in range(4):
-        for c in range(4):
-            out[r, c] = T[r, c]
-
-
-@_jit(inline=True)
 def _copy_row(a, out):
     for j in range(a.shape[0]):
         out[j] = a[j]
@@ -738,11 +760,11 @@ def _sq(r):
 @_jit
 def _workspace(n, m):
     """The LM's and the checks' workspace for ``n`` coordinates and a chain of ``m`` joints:
-    ``(S, V, Jg, J, A, Z, O, blocked, Q8)`` (see :func:`_lm`; ``Q8 (8, 6)``: a UR arm's
+    ``(S, V, Jg, J, A, ZO, blocked, Q8)`` (see :func:`_lm`; ``Q8 (8, 6)``: a UR arm's
     branches), made once per batch."""
     return (np.empty((SCRATCH, 4, 4)), np.empty((8, max(n, 6))), np.empty((6, n)),
-            np.empty((6, n)), np.empty((n, n)), np.empty((m, 3)), np.empty((m, 3)),
-            np.zeros(n, dtype=np.bool_), np.empty((8, 6)))
+            np.empty((6, n)), np.empty((n, n)), np.empty((m, 6)), np.zeros(n, dtype=np.bool_),
+            np.empty((8, 6)))
 
 
 @_jit
@@ -753,32 +775,35 @@ def lm(q0, Tt, pre, rk, rk2, ra, axis, prism, index, offset, tail, lo, hi, turn,
     ``iterations`` steps from damping ``damping``; stops once within ``ptol`` (and ``rtol``
     where ``rotation``). ``turn``: joints wrapped instead of clamped; ``region``: the base's
     rule (empty: none). Returns the refined ``q``."""
-    q = q0.copy()
-    _lm(q, Tt, pre, rk, rk2, ra, axis, prism, index, offset, tail, lo, hi, turn, region,
-        rotation, iterations, damping, ptol, rtol, _workspace(q.shape[0], pre.shape[0]))
-    return q
+    n = q0.shape[0]
+    ws = _workspace(n, pre.shape[0])
+    V = ws[1]
+    for j in range(n):
+        V[0, j] = q0[j]
+    _lm(n, Tt, _pack(pre, rk, rk2, ra, axis, prism, index, offset, tail), lo, hi, turn, region,
+        rotation, iterations, damping, ptol, rtol, ws)
+    return V[0, :n].copy()
 
 
 @_jit
-def _lm(q, Tt, pre, rk, rk2, ra, axis, prism, index, offset, tail, lo, hi, turn, region,
-        rotation, iterations, damping, ptol, rtol, ws):
-    """:func:`lm` in place on ``q``, in the workspace ``ws`` (:func:`_workspace`; rows 1-6 of
-    its ``V``: the trial point, the step, the gradient, the residuals and the rotation vector;
-    ``S[17]``: the end pose at the returned ``q``).
+def _lm(n, Tt, G, lo, hi, turn, region, rotation, iterations, damping, ptol, rtol, ws):
+    """:func:`lm` of the packed chain ``G`` in place on ``q = V[0, :n]``, in the workspace
+    ``ws`` (:func:`_workspace`; rows 1-6 of its ``V``: the trial point, the step, the gradient,
+    the residuals and the rotation vector); returns the end pose at the returned ``q`` (12
+    values, the bits FK gives).
 
     A trial point's pose comes with its joints' frames (:func:`_frames`, the bits of
     :func:`_fk`), so that an accepted step's Jacobian needs no second pass over the chain."""
-    S, V, Jg, Jm, A, Z, O, blocked = ws[0], ws[1], ws[2], ws[3], ws[4], ws[5], ws[6], ws[7]  # noqa: E741
-    n = q.shape[0]
+    S, V, Jg, Jm, A, ZO, blocked = ws[0], ws[1], ws[2], ws[3], ws[4], ws[5], ws[6]
     m = 6 if rotation else 3
+    q, qn, step, g, r, rn, phi = V[0, :n], V[1, :n], V[2, :n], V[3, :n], V[4, :m], V[5, :m], V[6]
     _project(q, lo, hi, turn, region)
-    qn, step, g, r, rn, phi = V[1, :n], V[2, :n], V[3, :n], V[4, :m], V[5, :m], V[6]
     J = Jm[:m]
     T, E, K, Jl = S[3], S[5], S[6], S[7]
     lam = damping
-    _frames(q, pre, rk, rk2, ra, axis, prism, index, offset, tail, T, S, Z, O)
-    _copy_pose(T, S[17])
-    _jac_from(T, Z, O, prism, index, Jg)
+    P = _frames(V, 0, G, ZO)
+    _store(P, T)
+    _jac_from(P, ZO, G, Jg)
     _residual(T, Tt, rotation, r, E, phi)
     _residual_jacobian(Jg, Tt, rotation, r, J, Jl, K)
     for it in range(iterations):
@@ -805,10 +830,8 @@ def _lm(q, Tt, pre, rk, rk2, ra, axis, prism, index, offset, tail, lo, hi, turn,
             qn[j] = q[j] + step[j]
         _project(qn, lo, hi, turn, region)
         last = it == iterations - 1  # the last step needs no Jacobian
-        if last:
-            _fk(qn, pre, rk, rk2, ra, prism, index, offset, tail, T, S)
-        else:
-            _frames(qn, pre, rk, rk2, ra, axis, prism, index, offset, tail, T, S, Z, O)
+        Pn = _fk(V, 1, G) if last else _frames(V, 1, G, ZO)
+        _store(Pn, T)
         _residual(T, Tt, rotation, rn, E, phi)
         if _sq(rn) < _sq(r):
             lam = max(lam / 10, 1e-12)
@@ -816,12 +839,13 @@ def _lm(q, Tt, pre, rk, rk2, ra, axis, prism, index, offset, tail, lo, hi, turn,
                 q[j] = qn[j]
             for j in range(m):
                 r[j] = rn[j]
-            _copy_pose(T, S[17])
+            P = Pn
             if not last:
-                _jac_from(T, Z, O, prism, index, Jg)
+                _jac_from(P, ZO, G, Jg)
                 _residual_jacobian(Jg, Tt, rotation, r, J, Jl, K)
         else:
             lam = min(lam * 10, 1e6)
+    return P
 
 
 # -- a whole batch: rank, refine, other heads, restarts (Sampler.sample for many targets) ---------
@@ -852,23 +876,22 @@ def _scores_order(res, order, score):
 
 
 @_jit
-def _check_rows(base_ur, Q, T, chain, arm, arm_lo, arm_hi, dh, mount, lo, hi, region, ptol,
-                rtol, w, branch_weight, out, ws):
-    """:func:`check_joints` or, for a base answered by the arm's closed form,
-    :func:`check_base_ur` (its rows then carry the chosen branch), into ``out (>= k, 4 or
-    10)``, in the workspace ``ws`` (:func:`_workspace`)."""
+def _check_rows(base_ur, Q, T, G, Ga, arm_lo, arm_hi, dh, mount, lo, hi, region, ptol, rtol, w,
+                branch_weight, out, ws, known, P0):
+    """:func:`check_joints` of the packed chain ``G`` or, for a base answered by the arm's
+    closed form, :func:`check_base_ur` of the packed arm ``Ga`` (its rows then carry the chosen
+    branch), into ``out (>= k, 4 or 10)``, in the workspace ``ws`` (:func:`_workspace`); with
+    ``known`` (joints only), ``P0`` is the pose of ``Q[0]``."""
     if base_ur:
-        _check_base_ur(Q, T, arm[0], arm[1], arm[2], arm[3], arm[5], arm[6], arm[7], arm[8],
-                       arm_lo, arm_hi, dh, mount, lo, hi, region, ptol, rtol, w, branch_weight,
-                       out, ws[0], ws[8])
+        _check_base_ur(Q, T, Ga, arm_lo, arm_hi, dh, mount, lo, hi, region, ptol, rtol, w,
+                       branch_weight, out, ws[0], ws[7])
     else:
-        _check_joints(Q, T, chain[0], chain[1], chain[2], chain[3], chain[5], chain[6],
-                      chain[7], chain[8], lo, hi, region, ptol, rtol, w, out, ws[0])
+        _check_joints(Q, T, G, lo, hi, region, ptol, rtol, w, out, known, P0)
 
 
 @_jit
-def _refined(c, res_row, T, base_ur, f32, in_lo, in_hi, chain, arm, arm_lo, arm_hi, dh, mount,
-             lo, hi, region, ptol, rtol, w, branch_weight, c_lo, c_hi, turn, rotation, iterations,
+def _refined(c, res_row, T, base_ur, f32, in_lo, in_hi, G, Ga, arm_lo, arm_hi, dh, mount, lo,
+             hi, region, ptol, rtol, w, branch_weight, c_lo, c_hi, turn, rotation, iterations,
              damping, lm_ptol, lm_rtol, out, res1, ws):
     """``out (1, d)`` = the refinement of answer ``c`` (its check row ``res_row``: the arm
     branch of a base) in the answers' dtype (``f32``: float32 values) inside
@@ -876,25 +899,24 @@ def _refined(c, res_row, T, base_ur, f32, in_lo, in_hi, chain, arm, arm_lo, arm_
     answer); ``res1 (1, columns)``: the re-check's row; ``ws``: :func:`_workspace`."""
     d = c.shape[0]
     n = d + 6 if base_ur else d
-    q = ws[1][0, :n]
+    V = ws[1]
     for j in range(d):
-        q[j] = c[j]
+        V[0, j] = c[j]
     if base_ur:
         for j in range(6):
-            q[d + j] = res_row[4 + j]
-    _lm(q, T, chain[0], chain[1], chain[2], chain[3], chain[4], chain[5], chain[6], chain[7],
-        chain[8], c_lo, c_hi, turn, region, rotation, iterations, damping, lm_ptol, lm_rtol, ws)
+            V[0, d + j] = res_row[4 + j]
+    P = _lm(n, T, G, c_lo, c_hi, turn, region, rotation, iterations, damping, lm_ptol, lm_rtol,
+            ws)
     same = not base_ur
     for j in range(d):
-        v = np.float64(np.float32(q[j])) if f32 else q[j]
+        qj = V[0, j]
+        v = np.float64(np.float32(qj)) if f32 else qj
         v = min(max(v, in_lo[j]), in_hi[j])
         out[0, j] = v
-        same = same and v == q[j] and (v != 0 or math.copysign(1.0, v) == math.copysign(1.0, q[j]))
-    if same:  # the answer is the LM's last point, bit for bit: its pose is known (the bits FK gives)
-        _check_row(out[0], ws[0][17], T, lo, hi, region, ptol, rtol, w, res1, 0)
-    else:
-        _check_rows(base_ur, out, T, chain, arm, arm_lo, arm_hi, dh, mount, lo, hi, region, ptol,
-                    rtol, w, branch_weight, res1, ws)
+        same = same and v == qj and (v != 0 or math.copysign(1.0, v) == math.copysign(1.0, qj))
+    # where the answer is the LM's last point, bit for bit, its pose is known (FK's bits)
+    _check_rows(base_ur, out, T, G, Ga, arm_lo, arm_hi, dh, mount, lo, hi, region, ptol, rtol, w,
+                branch_weight, res1, ws, same, P)
     return res1[0, 0] != 0
 
 
@@ -924,13 +946,16 @@ def answer_batch(C, T, starts, first, last, span, base_ur, refine, f32, in_lo, i
     res = np.empty((h, cols))
     rs = np.empty((starts.shape[0], cols))
     res1 = np.empty((1, cols))
+    G = _pack(chain[0], chain[1], chain[2], chain[3], chain[4], chain[5], chain[6], chain[7],
+              chain[8])
+    Ga = _pack(arm[0], arm[1], arm[2], arm[3], arm[4], arm[5], arm[6], arm[7], arm[8])
     ws = _workspace(d + 6 if base_ur else d, chain[0].shape[0])
     n_cand = h + starts.shape[0] if refine else 1
     for i in range(first, last):
         Tt = T[i]
         begin, end = span[i, 0], min(span[i, 1], n_cand)
-        _check_rows(base_ur, C[i], Tt, chain, arm, arm_lo, arm_hi, dh, mount, lo, hi, region,
-                    ptol, rtol, w, branch_weight, res, ws)
+        _check_rows(base_ur, C[i], Tt, G, Ga, arm_lo, arm_hi, dh, mount, lo, hi, region, ptol,
+                    rtol, w, branch_weight, res, ws, False, _NO_POSE)
         _scores_order(res, order, score)
         b = order[0]
         passed = False
@@ -941,12 +966,11 @@ def answer_batch(C, T, starts, first, last, span, base_ur, refine, f32, in_lo, i
             j = order[k]
             if not refine:  # k == 0: the best head as proposed
                 passed = res[b, 0] != 0
-            elif _refined(C[i, j], res[j], Tt, base_ur, f32, in_lo, in_hi, chain, arm, arm_lo,
-                          arm_hi, dh, mount, lo, hi, region, ptol, rtol, w, branch_weight, c_lo,
-                          c_hi, turn, rotation, iterations, damping, lm_ptol, lm_rtol, ref, res1,
-                          ws):
-                _copy_row(ref[0], Q[i])  # the refinement replaces the proposal (an original that
-                passed = True  # passed is kept only where its refinement fails)
+            elif _refined(C[i, j], res[j], Tt, base_ur, f32, in_lo, in_hi, G, Ga, arm_lo, arm_hi,
+                          dh, mount, lo, hi, region, ptol, rtol, w, branch_weight, c_lo, c_hi,
+                          turn, rotation, iterations, damping, lm_ptol, lm_rtol, ref, res1, ws):
+                _copy_row(ref[0], Q[i])  # the refinement replaces the proposal (an original
+                passed = True  # that passed is kept only where its refinement fails)
             elif k == 0:
                 passed = res[b, 0] != 0
                 if not passed:
@@ -955,13 +979,13 @@ def answer_batch(C, T, starts, first, last, span, base_ur, refine, f32, in_lo, i
                 which[i] = k
             k += 1
         if not passed and end > h:
-            _check_rows(base_ur, starts, Tt, chain, arm, arm_lo, arm_hi, dh, mount, lo, hi,
-                        region, ptol, rtol, w, branch_weight, rs, ws)
+            _check_rows(base_ur, starts, Tt, G, Ga, arm_lo, arm_hi, dh, mount, lo, hi, region,
+                        ptol, rtol, w, branch_weight, rs, ws, False, _NO_POSE)
             for r in range(max(k, h) - h, end - h):
-                if _refined(starts[r], rs[r], Tt, base_ur, f32, in_lo, in_hi, chain, arm,
-                            arm_lo, arm_hi, dh, mount, lo, hi, region, ptol, rtol, w,
-                            branch_weight, c_lo, c_hi, turn, rotation, restart_iterations,
-                            damping, lm_ptol, lm_rtol, ref, res1, ws):
+                if _refined(starts[r], rs[r], Tt, base_ur, f32, in_lo, in_hi, G, Ga, arm_lo,
+                            arm_hi, dh, mount, lo, hi, region, ptol, rtol, w, branch_weight, c_lo,
+                            c_hi, turn, rotation, restart_iterations, damping, lm_ptol, lm_rtol,
+                            ref, res1, ws):
                     _copy_row(ref[0], Q[i])
                     passed = True
                     which[i] = h + r
@@ -977,10 +1001,13 @@ def rank_batch(C, T, base_ur, chain, arm, arm_lo, arm_hi, dh, mount, lo, hi, reg
     k = C.shape[1]
     res = np.empty((k, 4 + 6 if base_ur else 4))
     score = np.empty(k)
+    G = _pack(chain[0], chain[1], chain[2], chain[3], chain[4], chain[5], chain[6], chain[7],
+              chain[8])
+    Ga = _pack(arm[0], arm[1], arm[2], arm[3], arm[4], arm[5], arm[6], arm[7], arm[8])
     ws = _workspace(C.shape[2] + 6 if base_ur else C.shape[2], chain[0].shape[0])
     for i in range(C.shape[0]):
-        _check_rows(base_ur, C[i], T[i], chain, arm, arm_lo, arm_hi, dh, mount, lo, hi, region,
-                    ptol, rtol, w, branch_weight, res, ws)
+        _check_rows(base_ur, C[i], T[i], G, Ga, arm_lo, arm_hi, dh, mount, lo, hi, region, ptol,
+                    rtol, w, branch_weight, res, ws, False, _NO_POSE)
         _scores_order(res, order[i], score)
         for j in range(k):
             ok[i, j] = res[order[i, j], 0] != 0
