@@ -185,6 +185,29 @@ def test_a_shipped_sampler_under_the_collision_aware_scenario(name):
     assert bool(one_ok[0]) and float((one_q[0] - q[0]).abs().max()) <= 1e-5  # to rounding
 
 
+@pytest.mark.parametrize("name", ["ammr-dc", "ammr-wbc"])
+def test_the_compiled_route_and_the_torch_path_agree_under_collisions(name):
+    """``sample(refine=True)`` on ``NAME#collide``: the compiled collision route and the
+    ordinary torch path call the same targets ok (every one), each answer passing the check."""
+    from robkinet.methods import lean
+
+    pytest.importorskip("numba")
+    shipped = rk.pretrained(name)
+    config = shipped.config.replace(scenario=f"{name}#collide")
+    s = rk.make_sampler(config.method).setup(rk.scenario(config.scenario), config)
+    s.load_state_dict(shipped.model_state())
+    T = s.scenario.sample_targets(120, seed=HELD_OUT_SEED + 3, dtype=torch.float64)
+    before = lean.calls["lean"]
+    fast_q, fast_ok = s.sample(T, refine=True)
+    assert lean.calls["lean"] > before  # the route answered
+    with lean.disabled():
+        slow_q, slow_ok = s.sample(T, refine=True)
+        raw_q, raw_ok = s.sample(T)
+    assert torch.equal(fast_ok, slow_ok) and bool(fast_ok.all())
+    assert torch.equal(s.scenario.check(slow_q, T).ok, slow_ok)
+    assert torch.equal(raw_ok, s.sample(T)[1]) and not bool(raw_ok.all())  # some raw answers collide
+
+
 @pytest.mark.parametrize("q, match", [
     (torch.zeros(3, 6, dtype=torch.float64), "shape"),
     (torch.zeros(9, dtype=torch.float64), "shape"),
