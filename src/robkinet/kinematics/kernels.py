@@ -49,8 +49,8 @@ TWO_PI = 2 * math.pi
 #: loss; :func:`check_base_ur` appends the chosen arm branch (6 values)
 CHECK_COLUMNS = 4
 #: scratch 4 x 4s of a workspace (``S (SCRATCH, 4, 4)``, made once per batch and passed down, so
-#: that no kernel allocates per target): 3 the LM's pose, 5-7 the residual's rotation, [x]× and
-#: left Jacobian, 8-11 the mounted base's frames, 12-16 the UR closed form (0-2, 4: unused)
+#: that no kernel allocates per target): 8-11 the mounted base's frames, 12-16 the UR closed
+#: form (0-7: unused; the chains' poses are register values)
 SCRATCH = 17
 #: a placeholder pose (12 values) where none is known
 _NO_POSE = (1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0)
@@ -353,49 +353,48 @@ def _rotation_error(A, B):
 
 
 @_jit(inline=True)
-def _log_so3(R, out):
-    """``out (3,)`` = :func:`~robkinet.kinematics.log_so3` of ``R (3, 3)``."""
-    w0, w1, w2 = R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]
-    theta = _angle(R[0, 0], R[1, 1], R[2, 2], w0, w1, w2)
+def _log_so3(R):
+    """:func:`~robkinet.kinematics.log_so3` of ``R`` (9 values, row by row): 3 values."""
+    w0, w1, w2 = R[7] - R[5], R[2] - R[6], R[3] - R[1]
+    theta = _angle(R[0], R[4], R[8], w0, w1, w2)
     if theta > HALF_PI:  # the axis from the symmetric part, its sign from w
         c = math.cos(theta)
         denom = 1.0 - c
         best, bd = 0, 0.0
         for i in range(3):
-            d = (R[i, i] - c) / denom
+            d = (R[4 * i] - c) / denom
             if i == 0 or d > bd:
                 best, bd = i, d
         sq = math.sqrt(max(bd, 1e-12))
-        for i in range(3):  # the axis, in out
-            m = (0.5 * (R[i, best] + R[best, i]) - (c if i == best else 0.0)) / denom
-            out[i] = m / sq
-        sign = -1.0 if out[0] * w0 + out[1] * w1 + out[2] * w2 < 0 else 1.0
-        for i in range(3):
-            out[i] = sign * out[i] * theta
-        return
+        a0 = ((0.5 * (R[best] + R[3 * best]) - (c if best == 0 else 0.0)) / denom) / sq
+        a1 = ((0.5 * (R[3 + best] + R[3 * best + 1]) - (c if best == 1 else 0.0)) / denom) / sq
+        a2 = ((0.5 * (R[6 + best] + R[3 * best + 2]) - (c if best == 2 else 0.0)) / denom) / sq
+        sign = -1.0 if a0 * w0 + a1 * w1 + a2 * w2 < 0 else 1.0
+        return sign * a0 * theta, sign * a1 * theta, sign * a2 * theta
     f = 0.5 + theta * theta / 12 if theta < 1e-4 else theta / (2 * math.sin(theta))
-    out[0] = f * w0
-    out[1] = f * w1
-    out[2] = f * w2
+    return f * w0, f * w1, f * w2
 
 
 @_jit(inline=True)
-def _left_jacobian_inv(x, y, z, out, K):
-    """``out (3, 3)`` = :func:`~robkinet.kinematics.transforms.left_jacobian_inv_so3` at
-    ``(x, y, z)``; ``K``: a scratch (>= 3 x 3)."""
+def _jl_entry(K, coef, i, j):
+    """Entry ``(i, j)`` of :func:`_left_jacobian_inv` from ``K = [x]×`` (9 values)."""
+    kk = K[3 * i] * K[j] + K[3 * i + 1] * K[3 + j] + K[3 * i + 2] * K[6 + j]
+    return ((1.0 if i == j else 0.0) - 0.5 * K[3 * i + j]) + coef * kk
+
+
+@_jit(inline=True)
+def _left_jacobian_inv(x, y, z):
+    """:func:`~robkinet.kinematics.transforms.left_jacobian_inv_so3` at ``(x, y, z)``: 9
+    values, row by row."""
     theta = math.sqrt(x * x + y * y + z * z)
     if theta < 1e-4:
         coef = 1 / 12 + theta * theta / 720
     else:
         coef = 1 / (theta * theta) - (1 + math.cos(theta)) / (2 * theta * math.sin(theta))
-    # [x]×, element by element
-    K[0, 0], K[0, 1], K[0, 2] = 0.0, -z, y
-    K[1, 0], K[1, 1], K[1, 2] = z, 0.0, -x
-    K[2, 0], K[2, 1], K[2, 2] = -y, x, 0.0
-    for i in range(3):
-        for j in range(3):
-            kk = K[i, 0] * K[0, j] + K[i, 1] * K[1, j] + K[i, 2] * K[2, j]
-            out[i, j] = ((1.0 if i == j else 0.0) - 0.5 * K[i, j]) + coef * kk
+    K = (0.0, -z, y, z, 0.0, -x, -y, x, 0.0)  # [x]×
+    return (_jl_entry(K, coef, 0, 0), _jl_entry(K, coef, 0, 1), _jl_entry(K, coef, 0, 2),
+            _jl_entry(K, coef, 1, 0), _jl_entry(K, coef, 1, 1), _jl_entry(K, coef, 1, 2),
+            _jl_entry(K, coef, 2, 0), _jl_entry(K, coef, 2, 1), _jl_entry(K, coef, 2, 2))
 
 
 # -- a planar base's allowed region (Workstation) -----------------------------------------------
@@ -646,36 +645,10 @@ def _check_base_ur(B, T, Ga, arm_lo, arm_hi, dh, mount, lo, hi, region, ptol, rt
 
 # -- Levenberg–Marquardt (refine._lm for one pair) ----------------------------------------------
 @_jit(inline=True)
-def _solve(A, b, x):
-    """``x`` = the solution of ``A x = b`` by LU with partial pivoting (``A``, ``b`` are
-    overwritten)."""
-    n = A.shape[0]
-    for k in range(n):
-        p, big = k, abs(A[k, k])
-        for i in range(k + 1, n):
-            if abs(A[i, k]) > big:
-                p, big = i, abs(A[i, k])
-        if p != k:
-            for j in range(n):
-                A[k, j], A[p, j] = A[p, j], A[k, j]
-            b[k], b[p] = b[p], b[k]
-        for i in range(k + 1, n):
-            f = A[i, k] / A[k, k]
-            for j in range(k + 1, n):
-                A[i, j] -= f * A[k, j]
-            b[i] -= f * b[k]
-    for i in range(n - 1, -1, -1):
-        s = b[i]
-        for j in range(i + 1, n):
-            s -= A[i, j] * x[j]
-        x[i] = s / A[i, i]
-
-
-@_jit(inline=True)
-def _step(J, r, lam, blocked, step, A, g):
-    """``step`` = ``−(JᵀJ + λI)⁻¹ Jᵀ r`` with the ``blocked`` columns of ``J`` zeroed; ``A (n, n)``
-    and ``g (n,)``: scratch."""
-    m, n = J.shape
+def _step(J, m, n, r, lam, blocked, A, V):
+    """``V[2, :n]`` = ``−(JᵀJ + λI)⁻¹ Jᵀ r`` (``J[:m]``, the residual ``r``: 6 values) with the
+    ``blocked`` columns of ``J`` zeroed, by LU with partial pivoting; ``A (n, n)`` and the
+    right-hand side ``V[3, :n]``: scratch."""
     for i in range(n):
         for j in range(i + 1):  # JᵀJ is symmetric: a product's terms commute, the same bits
             s = 0.0
@@ -691,42 +664,62 @@ def _step(J, r, lam, blocked, step, A, g):
         if not blocked[i]:
             for k in range(m):
                 s += J[k, i] * r[k]
-        g[i] = -s
-    _solve(A, g, step)
+        V[3, i] = -s
+    for k in range(n):  # A x = b, b = V[3], x = V[2]
+        p, big = k, abs(A[k, k])
+        for i in range(k + 1, n):
+            if abs(A[i, k]) > big:
+                p, big = i, abs(A[i, k])
+        if p != k:
+            for j in range(n):
+                A[k, j], A[p, j] = A[p, j], A[k, j]
+            V[3, k], V[3, p] = V[3, p], V[3, k]
+        for i in range(k + 1, n):
+            f = A[i, k] / A[k, k]
+            for j in range(k + 1, n):
+                A[i, j] -= f * A[k, j]
+            V[3, i] -= f * V[3, k]
+    for i in range(n - 1, -1, -1):
+        s = V[3, i]
+        for j in range(i + 1, n):
+            s -= A[i, j] * V[2, j]
+        V[2, i] = s / A[i, i]
 
 
 @_jit(inline=True)
-def _residual(T, Tt, rotation, r, E, phi):
-    """``r`` = the pose residual (position error, then the rotation vector of ``Ttᵀ T``);
-    ``E`` (>= 3 x 3), ``phi (>= 3,)``: scratch."""
-    for i in range(3):
-        r[i] = T[i, 3] - Tt[i, 3]
-    if rotation:
-        for i in range(3):
-            for j in range(3):
-                E[i, j] = Tt[0, i] * T[0, j] + Tt[1, i] * T[1, j] + Tt[2, i] * T[2, j]
-        _log_so3(E, phi)
-        r[3] = phi[0]
-        r[4] = phi[1]
-        r[5] = phi[2]
+def _residual(P, Tt, rotation):
+    """The pose residual of the pose ``P`` towards ``Tt`` (12 values each): the position error,
+    then the rotation vector of ``Ttᵀ P`` (zeros without ``rotation``); 6 values."""
+    r0, r1, r2 = P[3] - Tt[3], P[7] - Tt[7], P[11] - Tt[11]
+    if not rotation:
+        return r0, r1, r2, 0.0, 0.0, 0.0
+    E = (Tt[0] * P[0] + Tt[4] * P[4] + Tt[8] * P[8], Tt[0] * P[1] + Tt[4] * P[5] + Tt[8] * P[9],
+         Tt[0] * P[2] + Tt[4] * P[6] + Tt[8] * P[10],
+         Tt[1] * P[0] + Tt[5] * P[4] + Tt[9] * P[8], Tt[1] * P[1] + Tt[5] * P[5] + Tt[9] * P[9],
+         Tt[1] * P[2] + Tt[5] * P[6] + Tt[9] * P[10],
+         Tt[2] * P[0] + Tt[6] * P[4] + Tt[10] * P[8], Tt[2] * P[1] + Tt[6] * P[5] + Tt[10] * P[9],
+         Tt[2] * P[2] + Tt[6] * P[6] + Tt[10] * P[10])
+    phi = _log_so3(E)
+    return r0, r1, r2, phi[0], phi[1], phi[2]
 
 
 @_jit(inline=True)
-def _residual_jacobian(Jg, Tt, rotation, r, J, Jl, K):
-    """``J = ∂r/∂q`` from the geometric Jacobian ``Jg`` (:func:`robkinet.refine.residual_jacobian`);
-    ``Jl``, ``K`` (>= 3 x 3): scratch."""
+def _residual_jacobian(Jg, Tt, rotation, r, J):
+    """``J = ∂r/∂q`` from the geometric Jacobian ``Jg`` (:func:`robkinet.refine.residual_jacobian`;
+    ``Tt``: 12 values, ``r``: :func:`_residual`'s)."""
     n = Jg.shape[1]
     for c in range(n):
         for i in range(3):
             J[i, c] = Jg[i, c]
     if rotation:
-        _left_jacobian_inv(r[3], r[4], r[5], Jl, K)
+        Jl = _left_jacobian_inv(r[3], r[4], r[5])
         for c in range(n):
-            w0 = Tt[0, 0] * Jg[3, c] + Tt[1, 0] * Jg[4, c] + Tt[2, 0] * Jg[5, c]
-            w1 = Tt[0, 1] * Jg[3, c] + Tt[1, 1] * Jg[4, c] + Tt[2, 1] * Jg[5, c]
-            w2 = Tt[0, 2] * Jg[3, c] + Tt[1, 2] * Jg[4, c] + Tt[2, 2] * Jg[5, c]
-            for i in range(3):
-                J[3 + i, c] = Jl[i, 0] * w0 + Jl[i, 1] * w1 + Jl[i, 2] * w2
+            w0 = Tt[0] * Jg[3, c] + Tt[4] * Jg[4, c] + Tt[8] * Jg[5, c]
+            w1 = Tt[1] * Jg[3, c] + Tt[5] * Jg[4, c] + Tt[9] * Jg[5, c]
+            w2 = Tt[2] * Jg[3, c] + Tt[6] * Jg[4, c] + Tt[10] * Jg[5, c]
+            J[3, c] = Jl[0] * w0 + Jl[1] * w1 + Jl[2] * w2
+            J[4, c] = Jl[3] * w0 + Jl[4] * w1 + Jl[5] * w2
+            J[5, c] = Jl[6] * w0 + Jl[7] * w1 + Jl[8] * w2
 
 
 @_jit(inline=True)
@@ -750,9 +743,9 @@ def _copy_row(a, out):
 
 
 @_jit(inline=True)
-def _sq(r):
+def _sq(r, m):
     s = 0.0
-    for i in range(r.shape[0]):
+    for i in range(m):
         s += r[i] * r[i]
     return s
 
@@ -788,61 +781,57 @@ def lm(q0, Tt, pre, rk, rk2, ra, axis, prism, index, offset, tail, lo, hi, turn,
 @_jit
 def _lm(n, Tt, G, lo, hi, turn, region, rotation, iterations, damping, ptol, rtol, ws):
     """:func:`lm` of the packed chain ``G`` in place on ``q = V[0, :n]``, in the workspace
-    ``ws`` (:func:`_workspace`; rows 1-6 of its ``V``: the trial point, the step, the gradient,
-    the residuals and the rotation vector); returns the end pose at the returned ``q`` (12
-    values, the bits FK gives).
+    ``ws`` (:func:`_workspace`; rows 1-3 of its ``V``: the trial point, the step, the right-hand
+    side); returns the end pose at the returned ``q`` (12 values, the bits FK gives).
 
     A trial point's pose comes with its joints' frames (:func:`_frames`, the bits of
     :func:`_fk`), so that an accepted step's Jacobian needs no second pass over the chain."""
-    S, V, Jg, Jm, A, ZO, blocked = ws[0], ws[1], ws[2], ws[3], ws[4], ws[5], ws[6]
+    V, Jg, J, A, ZO, blocked = ws[1], ws[2], ws[3], ws[4], ws[5], ws[6]
     m = 6 if rotation else 3
-    q, qn, step, g, r, rn, phi = V[0, :n], V[1, :n], V[2, :n], V[3, :n], V[4, :m], V[5, :m], V[6]
+    q, qn = V[0, :n], V[1, :n]
     _project(q, lo, hi, turn, region)
-    J = Jm[:m]
-    T, E, K, Jl = S[3], S[5], S[6], S[7]
+    Tp = (Tt[0, 0], Tt[0, 1], Tt[0, 2], Tt[0, 3], Tt[1, 0], Tt[1, 1], Tt[1, 2], Tt[1, 3],
+          Tt[2, 0], Tt[2, 1], Tt[2, 2], Tt[2, 3])
     lam = damping
     P = _frames(V, 0, G, ZO)
-    _store(P, T)
     _jac_from(P, ZO, G, Jg)
-    _residual(T, Tt, rotation, r, E, phi)
-    _residual_jacobian(Jg, Tt, rotation, r, J, Jl, K)
+    r = _residual(P, Tp, rotation)
+    _residual_jacobian(Jg, Tp, rotation, r, J)
     for it in range(iterations):
         if (math.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2]) <= ptol
                 and (not rotation or math.sqrt(r[3] * r[3] + r[4] * r[4] + r[5] * r[5]) <= rtol)):
             break
         for j in range(n):
             blocked[j] = False
-        _step(J, r, lam, blocked, step, A, g)
+        _step(J, m, n, r, lam, blocked, A, V)
         # a joint on a limit that the step pushes further out is frozen and the step re-solved
         # without it
         anyb = False
         for j in range(n):
-            if not turn[j] and ((q[j] <= lo[j] + 1e-9 and step[j] < 0)
-                                or (q[j] >= hi[j] - 1e-9 and step[j] > 0)):
+            if not turn[j] and ((V[0, j] <= lo[j] + 1e-9 and V[2, j] < 0)
+                                or (V[0, j] >= hi[j] - 1e-9 and V[2, j] > 0)):
                 blocked[j] = True
                 anyb = True
         if anyb:
-            _step(J, r, lam, blocked, step, A, g)
+            _step(J, m, n, r, lam, blocked, A, V)
             for j in range(n):
                 if blocked[j]:
-                    step[j] = 0.0
+                    V[2, j] = 0.0
         for j in range(n):
-            qn[j] = q[j] + step[j]
+            V[1, j] = V[0, j] + V[2, j]
         _project(qn, lo, hi, turn, region)
         last = it == iterations - 1  # the last step needs no Jacobian
         Pn = _fk(V, 1, G) if last else _frames(V, 1, G, ZO)
-        _store(Pn, T)
-        _residual(T, Tt, rotation, rn, E, phi)
-        if _sq(rn) < _sq(r):
+        rn = _residual(Pn, Tp, rotation)
+        if _sq(rn, m) < _sq(r, m):
             lam = max(lam / 10, 1e-12)
             for j in range(n):
-                q[j] = qn[j]
-            for j in range(m):
-                r[j] = rn[j]
+                V[0, j] = V[1, j]
+            r = rn
             P = Pn
             if not last:
                 _jac_from(P, ZO, G, Jg)
-                _residual_jacobian(Jg, Tt, rotation, r, J, Jl, K)
+                _residual_jacobian(Jg, Tp, rotation, r, J)
         else:
             lam = min(lam * 10, 1e6)
     return P
