@@ -306,27 +306,28 @@ class AmmrDC(AmmrScenario):
         r0, r1 = X[:, 0].copy(), X[:, 1].copy()
         X[:, 0], X[:, 1] = c * r0 + s * r1, c * r1 - s * r0
         Tl = mount_inverse @ X
-        cand = np.empty((n, 8, 6))
-        rank = np.full((n, 8), -1, dtype=np.int64)  # passing branches by cost, then -1
-        for i in range(n):
-            Q = k.ur_ik_clamped(np.ascontiguousarray(Tl[i]), *ik_args)
-            out = k.check_joints(Q, np.ascontiguousarray(Tl[i]), *check_args)
-            passing = np.nonzero(out[:, 0] > 0)[0]
-            if len(passing):
-                cost = out[passing, 1] + w * out[passing, 2]
-                cand[i, :len(passing)] = Q[passing[np.argsort(cost, kind="stable")]]
-                rank[i, :len(passing)] = 1
-            else:
-                cand[i, 0] = k.check_base_ur(B[i:i + 1], T[i], *best_args)[0, 4:]
-        arm = cand[:, 0].copy()
-        todo = np.nonzero(rank[:, 0] >= 0)[0]
+        Tl = np.ascontiguousarray(Tl)
+        Q = np.empty((n, 8, 6))
+        out = np.empty((n, 8, 4))
+        for i in range(n):  # every branch and its check (limits, 1 mm, 1°), in the mount frame
+            Q[i] = k.ur_ik_clamped(Tl[i], *ik_args)
+            out[i] = k.check_joints(Q[i], Tl[i], *check_args)
+        passing = out[..., 0] > 0
+        cost = np.where(passing, out[..., 1] + w * out[..., 2], np.inf)
+        order = np.argsort(cost, axis=1, kind="stable")  # the passing branches first, by cost
+        count = passing.sum(1)
+        arm = Q[np.arange(n), order[:, 0]]
+        for i in np.nonzero(count == 0)[0]:  # none passes: the kernels' best branch
+            arm[i] = k.check_base_ur(B[i:i + 1], T[i], *best_args)[0, 4:]
+        todo = np.nonzero(count > 0)[0]
         for j in range(8):
             if not len(todo):
                 break
-            free = self.collision.collision_free_unchecked(np.concatenate([B[todo], cand[todo, j]], 1))
-            arm[todo[free]] = cand[todo[free], j]
+            branch = Q[todo, order[todo, j]]
+            free = self.collision.collision_free_unchecked(np.concatenate([B[todo], branch], 1))
+            arm[todo[free]] = branch[free]
             todo = todo[~free]
-            todo = todo[rank[todo, j + 1] >= 0] if j < 7 else todo[:0]
+            todo = todo[count[todo] > j + 1]
         return torch.from_numpy(arm).to(dtype=base.dtype, device=base.device)
 
     def _kernel_branch_args(self):
