@@ -71,6 +71,10 @@ def measure(name: str, n: int, seed: int, batch: int, singles: int, repeats: int
         out[f"{key}_plain_ok"] = float(shipped.sample(T, refine=refine)[1].double().mean())
         colliding = (~res.collision_free).nonzero().flatten()
         out[f"{key}_pairs"] = Counter(res.collision_pair[i] for i in colliding)
+        # how far each answer's base is from its bolt, horizontally (m): colliding vs free
+        reach = torch.linalg.vector_norm(q[:, 1:3].double() - T[:, :2, 3], dim=-1)
+        out[f"{key}_reach"] = tuple(float(reach[m].median()) if bool(m.any()) else float("nan")
+                                    for m in (~res.collision_free, res.collision_free))
         out[f"{key}_failed"] = [scn.check(q[i:i + 1], T[i:i + 1]).reasons()[0]
                                 for i in (~ok).nonzero().flatten()[:10]]
     Tb = T[:batch]
@@ -114,6 +118,10 @@ def markdown(rows: list[dict], n: int, seed: int, batch: int, singles: int, thre
         for key in ("raw", "refined"):
             pairs = ", ".join(f"{p}: {c}" for p, c in r[f"{key}_pairs"].most_common()) or "none"
             lines.append(f"- {r['name']} {key}: {pairs}")
+            if r[f"{key}_pairs"]:
+                far, near = r[f"{key}_reach"]
+                lines.append(f"  - median horizontal base-to-bolt distance: {far:.2f} m colliding, "
+                             f"{near:.2f} m free")
             if r[f"{key}_failed"]:
                 lines += [f"  - failed: {why}" for why in r[f"{key}_failed"]]
     lines += ["", f"Latency (torch threads = {threads}, OMP_NUM_THREADS=1; a shared 2-core machine "
