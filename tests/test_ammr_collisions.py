@@ -61,6 +61,19 @@ def test_the_batched_test_is_the_per_pair_check(checker):
     assert checker.collision_free_unchecked(np.zeros((0, 9))).shape == (0,)
 
 
+def test_the_pack_under_the_tool_is_the_last_obstacle(checker):
+    assert checker.n_obstacles == 2 and "pack under the tool" in repr(checker)
+    q = _random(200, seed=4)
+    all_pairs = checker.check(q, all_pairs=True)
+    lid = checker.check(q, all_pairs=True, obstacles=[1])
+    scene = [j for j, n in enumerate(lid.pair_names) if n.endswith("obstacle 0 (box)")]
+    kept = [j for j, n in enumerate(lid.pair_names) if n.endswith("pack under the tool (box)")]
+    assert len(kept) == 10 and torch.isnan(lid.distances[:, scene]).all()
+    assert torch.equal(lid.distances[:, kept], all_pairs.distances[:, kept])
+    with pytest.raises(InvalidInputError, match=r"obstacles: expected indices in \[0, 2\)"):
+        checker.check(q[:1], obstacles=[2])
+
+
 def test_without_obstacles_and_with_a_scene_only():
     q = _random(500, seed=2)
     for c in (AmmrChecker(), AmmrChecker(Scene([pack_obstacle((1.6, 1.0), height=0.7)]))):
