@@ -164,6 +164,13 @@ def _tmul(A, B):
 
 
 @_jit(inline=True)
+def _pose(T):
+    """The 12 values of the transform ``T (4, 4)``'s top 3 x 4 rows."""
+    return (T[0, 0], T[0, 1], T[0, 2], T[0, 3], T[1, 0], T[1, 1], T[1, 2], T[1, 3], T[2, 0],
+            T[2, 1], T[2, 2], T[2, 3])
+
+
+@_jit(inline=True)
 def _store(P, T):
     """``T`` (4 x 4) = the transform of the 12 values ``P``."""
     T[0, 0], T[0, 1], T[0, 2], T[0, 3] = P[0], P[1], P[2], P[3]
@@ -325,8 +332,8 @@ def head_answers(at, u, shift, shift_mid, b_mid, b_half, order, h_lo, h_hi, thro
 # -- pose errors and SO(3) ---------------------------------------------------------------------
 @_jit(inline=True)
 def _position_error(A, B):
-    """The distance of the pose ``A`` (12 values) from ``B (4, 4)``."""
-    dx, dy, dz = A[3] - B[0, 3], A[7] - B[1, 3], A[11] - B[2, 3]
+    """The distance between the poses ``A`` and ``B`` (12 values each)."""
+    dx, dy, dz = A[3] - B[3], A[7] - B[7], A[11] - B[11]
     return math.sqrt(dx * dx + dy * dy + dz * dz)
 
 
@@ -339,8 +346,8 @@ def _angle(r00, r11, r22, w0, w1, w2):
 
 @_jit(inline=True)
 def _dot_cols(A, B, i, j):
-    """``(A_Rᵀ B_R)[i, j]`` of the pose ``A`` (12 values) and ``B (4, 4)``."""
-    return A[i] * B[0, j] + A[4 + i] * B[1, j] + A[8 + i] * B[2, j]
+    """``(A_Rᵀ B_R)[i, j]`` of the poses ``A`` and ``B`` (12 values each)."""
+    return A[i] * B[j] + A[4 + i] * B[4 + j] + A[8 + i] * B[8 + j]
 
 
 @_jit(inline=True)
@@ -485,9 +492,10 @@ def check_joints(Q, T, pre, rk, rk2, ra, axis, prism, index, offset, tail, lo, h
 def _check_joints(Q, T, G, lo, hi, region, ptol, rtol, w, out, known, P0):
     """:func:`check_joints` of the packed chain ``G`` into ``out`` (its first 4 columns); with
     ``known``, ``P0`` is the pose of ``Q[0]`` (the bits FK gives), not computed again."""
+    Tp = _pose(T)
     for i in range(Q.shape[0]):
         P = P0 if known and i == 0 else _fk(Q, i, G)
-        pos, rot = _position_error(P, T), _rotation_error(P, T)
+        pos, rot = _position_error(P, Tp), _rotation_error(P, Tp)
         inside, viol = True, 0.0
         for j in range(Q.shape[1]):  # _limits
             v = Q[i, j]
@@ -621,10 +629,11 @@ def _check_base_ur(B, T, Ga, arm_lo, arm_hi, dh, mount, lo, hi, region, ptol, rt
         _inverse(M, Mi)
         _mul(Mi, T, Tl)  # the target in the mount frame
         _ur_ik(Tl, dh, Q, S)
+        Tlp = _pose(Tl)
         best, bcost, bpos, brot, bin_ = 0, np.inf, 0.0, 0.0, False
         for b in range(8):
             Pq = _fk(Q, b, Ga)
-            pos, rot = _position_error(Pq, Tl), _rotation_error(Pq, Tl)
+            pos, rot = _position_error(Pq, Tlp), _rotation_error(Pq, Tlp)
             inside, _ = _limits(Q[b], arm_lo, arm_hi)
             cost = pos + branch_weight * rot if inside else np.inf
             if b == 0 or cost < bcost:  # the first least (torch's argmin)
@@ -790,8 +799,7 @@ def _lm(n, Tt, G, lo, hi, turn, region, rotation, iterations, damping, ptol, rto
     m = 6 if rotation else 3
     q, qn = V[0, :n], V[1, :n]
     _project(q, lo, hi, turn, region)
-    Tp = (Tt[0, 0], Tt[0, 1], Tt[0, 2], Tt[0, 3], Tt[1, 0], Tt[1, 1], Tt[1, 2], Tt[1, 3],
-          Tt[2, 0], Tt[2, 1], Tt[2, 2], Tt[2, 3])
+    Tp = _pose(Tt)
     lam = damping
     P = _frames(V, 0, G, ZO)
     _jac_from(P, ZO, G, Jg)
@@ -817,9 +825,15 @@ def _lm(n, Tt, G, lo, hi, turn, region, rotation, iterations, damping, ptol, rto
             for j in range(n):
                 if blocked[j]:
                     V[2, j] = 0.0
-        for j in range(n):
-            V[1, j] = V[0, j] + V[2, j]
-        _project(qn, lo, hi, turn, region)
+        for j in range(n):  # the trial point, projected (_project, written out here)
+            v = V[0, j] + V[2, j]
+            if turn[j] and (v < lo[j] or v > hi[j]):
+                v = lo[j] + (v - lo[j]) % TWO_PI
+            else:
+                v = min(max(v, lo[j]), hi[j])
+            V[1, j] = v
+        if region.shape[0]:
+            _region_project(qn, region)
         last = it == iterations - 1  # the last step needs no Jacobian
         Pn = _fk(V, 1, G) if last else _frames(V, 1, G, ZO)
         rn = _residual(Pn, Tp, rotation)
