@@ -149,6 +149,41 @@ def test_every_network_configuration_agrees_or_falls_back(scenario, bound, activ
     assert (answered == 0) if activation == "gelu" else (answered >= len(T))
 
 
+@pytest.mark.parametrize("bound, angular", [("sin", True), ("sin", False), ("tanh", True),
+                                            ("clamp", True), ("clamp", False)])
+def test_the_compiled_head_gives_the_numpy_heads_bytes(bound, angular, samplers):
+    """kernels.head_answers (the head's arithmetic after numpy's atan2 and sin / tanh, and the
+    clamp into the limits) gives the bytes of Plan.head's numpy operations, outputs pushed onto
+    the head's bounds and the limits included (weights scaled up), in both dtypes; and so does
+    a shipped sampler's."""
+    pytest.importorskip("numba")
+    cases = []
+    for scenario in ("planar2", "ammr-wbc", "kinova"):
+        scn = samplers(scenario).scenario if scenario == "kinova" else rk.scenario(scenario)
+        cfg = rk.TrainConfig(hidden=(16, 16), bound=bound, angular=angular, heads=3)
+        s = rk.make_sampler("robkinet").setup(scn, cfg)
+        with torch.no_grad():
+            for p in s.net.parameters():
+                p.mul_(4.0)
+        cases.append(s)
+    cases.append(samplers("z1"))
+    for s in cases:
+        plan = lean.plan(s)
+        assert plan is not None and plan.head_consts is not None
+        for dtype in (torch.float32, torch.float64):
+            T = s.scenario.sample_targets(30, seed=4, dtype=dtype)
+            for i in range(len(T)):
+                a = plan.proposed(T[i : i + 1])[0]
+                got = plan.propose(a)
+                consts, plan.head_consts = plan.head_consts, None
+                try:
+                    want = plan.propose(a)  # the numpy head
+                finally:
+                    plan.head_consts = consts
+                assert got.dtype == want.dtype == a.dtype
+                assert got.tobytes() == want.tobytes(), (type(s.scenario).__name__, bound, dtype, i)
+
+
 # -- invalid input: the same errors --------------------------------------------------------------
 def _bad_inputs(T):
     one = T[:1]
