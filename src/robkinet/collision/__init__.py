@@ -4,7 +4,8 @@ a scene (:class:`CollisionChecker`, Pinocchio + coal: ``pip install 'robkinet[co
 the sphere model of a robot for a differentiable collision cost (:class:`SphereModel`, spheres fitted to the
 checker's geometries by :func:`fit_robot_spheres`; torch only once built). The AMMR's UR10e has
 no URDF: :class:`AmmrChecker` checks it by collision primitives (capsules on its DH chain, the
-mobile base as a box, packs as boxes: :func:`pack_obstacle`).
+mobile base as a box, packs as boxes: :func:`pack_obstacle`, and the pack whose lid the tool is
+on: :class:`PackUnderTool`).
 
 Pinocchio and coal are imported only when a checker is built (coal also when spheres are fitted to
 a mesh or a capsule), so scenes and sphere models need nothing beyond robkinet.
@@ -21,7 +22,7 @@ from .spheres import (
     near_obstacles,
     surface_points,
 )
-from .ur10e import AmmrChecker, pack_obstacle
+from .ur10e import AmmrChecker, PackUnderTool, pack_obstacle
 
 __all__ = [
     "CollisionChecker",
@@ -40,5 +41,6 @@ __all__ = [
     "near_obstacles",
     "surface_points",
     "AmmrChecker",
+    "PackUnderTool",
     "pack_obstacle",
 ]
