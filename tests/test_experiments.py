@@ -64,6 +64,9 @@ def test_smoke_tables_and_figures(tmp_path, capsys):
     assert sub == [t1b["ddpg"], t1b["robkinet"]]
     with pytest.raises(InvalidInputError, match="including ddpg"):
         table1("planar2", 1, BUDGETS["smoke"], out, methods=("robkinet",))
+    from robkinet.experiments.figures import table1_drp_curves
+
+    assert table1_drp_curves(list(t1b.values()), out, out / "t1_drp.png").stat().st_size > 0
     assert main(["reproduce", "table2", "--budget", "smoke", "--out", str(out),
                  "--no-progress"]) == 0
     t2 = json.loads((out / "table2.json").read_text())["rows"]

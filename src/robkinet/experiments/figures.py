@@ -14,10 +14,11 @@ from ..errors import InvalidInputError
 from ..methods import TRAINABLE, make_sampler, method_class
 from ..scenarios import scenario as make_scenario
 from ..training import fit
-from .budgets import Budget
-from .comparison import tune
+from .budgets import Budget, base_config
+from .budgets import budget as get_budget
+from .comparison import run_dir, tune
 
-__all__ = ["make_figures", "FIGURE_EPOCHS"]
+__all__ = ["make_figures", "FIGURE_EPOCHS", "table1_drp_curves"]
 
 #: epochs of the recorded runs per budget
 FIGURE_EPOCHS = {"smoke": 2, "full": 40}
@@ -78,3 +79,24 @@ def _theta_grid(scn, n: int) -> torch.Tensor:
 
 def _q_map(sampler, T: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
     return sampler.q_values(T.expand(len(grid), 4, 4).float(), grid.float()).double()
+
+
+def table1_drp_curves(rows: list[dict], out: Path, path: Path) -> Path:
+    """DRP and mean error per epoch of every Table 1 run behind ``rows`` (rows of
+    ``table1.json``; one curve per method and seed that was trained, read from its run
+    directory under ``out``), as trained: seeds stop at 98 % DRP, seed 0 at the budget's rule."""
+    import json
+
+    from .. import plots
+    from ..training import METRICS
+
+    histories = {}
+    for r in rows:
+        cfg = base_config(r["scenario"], r["method"], get_budget(r["budget"])).replace(
+            **r["tuning"]["point"])
+        for seed in range(len(r["epochs_to_98_drp"]["per_seed"])):
+            metrics = run_dir(out, cfg.replace(seed=seed)) / METRICS
+            if metrics.exists():
+                label = f"{method_class(r['method']).label} s{seed}"
+                histories[label] = json.loads(metrics.read_text())["history"]
+    return plots.plot_drp(histories, path)
