@@ -120,3 +120,14 @@ def test_inside_limits_rounds_float32_limits_inward():
     assert bool((inside >= scn.lower).all() and (inside <= scn.upper).all())
     assert 0 < float(scn.upper[0] - inside[0, 0]) < 1e-6  # one float32 step inside pi
     assert float(torch.tensor(torch.pi, dtype=torch.float32).double()) > torch.pi  # the hazard
+
+
+def test_a_variant_name_puts_the_shipped_weights_on_that_scenario():
+    pytest.importorskip("pinocchio")
+    plain, variant = rk.pretrained("ammr-wbc"), rk.pretrained("ammr-wbc#collide")
+    assert plain.scenario.collision is None and variant.scenario.collision is not None
+    T = plain.scenario.sample_targets(20, seed=4)
+    with torch.no_grad():
+        assert torch.equal(plain.propose_many(T, plain.heads), variant.propose_many(T, variant.heads))
+    with pytest.raises(rk.InvalidInputError, match="unknown option"):
+        rk.pretrained("ammr-wbc#bogus")
