@@ -33,14 +33,9 @@ mobile base, the arm and the base against the pack (its footprint as a box whose
 battery simulation's tool-end exemption; each target's bolt is on its own lid height). ammr-dc's
 arm is then the first branch, by pose error, that reaches the bolt within the limits *and* is
 collision-free (the best branch where none is); the labelled samples' answers are
-collision-free. The plain scenarios, their tables and their shipped samplers are unchanged; a
-shipped sampler is evaluated under the collision-aware scenario by rebuilding it on that
-scenario with its weights (as ``benchmarks/ammr_collisions.py`` does)::
-
-    s = rk.pretrained("ammr-dc")
-    config = s.config.replace(scenario="ammr-dc#collide")
-    c = rk.make_sampler(config.method).setup(rk.scenario(config.scenario), config)
-    c.load_state_dict(s.model_state())
+collision-free. The plain scenarios, their tables and their shipped samplers are unchanged;
+``rk.pretrained("ammr-dc#collide")`` is the shipped ammr-dc's weights on the collision-aware
+scenario (trained without collisions; ``benchmarks/ammr_collisions.py`` measures them there).
 """
 
 from __future__ import annotations
