@@ -110,7 +110,8 @@ def _pack(pre, rk, rk2, ra, axis, prism, index, offset, tail):
     pass one array instead of nine (each array argument of a compiled helper costs reference
     counting on every call): row ``j < m`` = ``pre[j]``'s top 3 x 4 (0–11), ``rk[j]`` (12–20),
     ``rk2[j]`` (21–29), ``ra[j]`` (30–32), ``axis[j]`` (33–35), prismatic (36), index (37),
-    offset (38); row ``m`` = ``tail``'s top 3 x 4. The same values: the same bits."""
+    offset (38); row ``m`` = ``tail``'s top 3 x 4 (36: 2, fixed). The same values: the same
+    bits."""
     m = pre.shape[0]
     G = np.zeros((m + 1, 39))
     for j in range(m):
@@ -128,14 +129,19 @@ def _pack(pre, rk, rk2, ra, axis, prism, index, offset, tail):
     for r in range(3):
         for c in range(4):
             G[m, 4 * r + c] = tail[r, c]
+    G[m, 36] = 2.0  # a fixed transform
     return G
 
 
 @_jit(inline=True)
 def _joint(G, j, x):
-    """Joint ``j``'s transform at coordinate ``x``, ``pre[j] · motion(x)``, as the 12 values
-    of its top 3 x 4 rows (row by row: they stay in registers)."""
-    if G[j, 36] != 0.0:
+    """Joint ``j``'s transform at coordinate ``x``, ``pre[j] · motion(x)`` (the tail, row ``m``:
+    fixed), as the 12 values of its top 3 x 4 rows (row by row: they stay in registers)."""
+    kind = G[j, 36]
+    if kind == 2.0:
+        return (G[j, 0], G[j, 1], G[j, 2], G[j, 3], G[j, 4], G[j, 5], G[j, 6], G[j, 7],
+                G[j, 8], G[j, 9], G[j, 10], G[j, 11])
+    if kind == 1.0:
         return (G[j, 0], G[j, 1], G[j, 2], G[j, 3] + x * G[j, 30],
                 G[j, 4], G[j, 5], G[j, 6], G[j, 7] + x * G[j, 31],
                 G[j, 8], G[j, 9], G[j, 10], G[j, 11] + x * G[j, 32])
@@ -148,7 +154,7 @@ def _joint(G, j, x):
             G[j, 10] + s * G[j, 20] + c1 * G[j, 29], G[j, 11])
 
 
-@_jit(inline=True)
+@_jit
 def _tmul(A, B):
     """``A @ B`` of two transforms as :func:`_joint`'s 12 values (:func:`_mul`'s arithmetic:
     the same bits)."""
@@ -212,13 +218,12 @@ def _inverse(A, out):
 @_jit(inline=True)
 def _fk(Q, i, G):
     """The end pose of the packed chain ``G`` (:func:`_pack`) at ``Q[i]``, as 12 values
-    (:func:`_joint`'s)."""
-    m = G.shape[0] - 1
-    F = _joint(G, 0, Q[i, int(G[0, 37])] + G[0, 38])
-    for j in range(1, m):
-        F = _tmul(F, _joint(G, j, Q[i, int(G[j, 37])] + G[j, 38]))
-    return _tmul(F, (G[m, 0], G[m, 1], G[m, 2], G[m, 3], G[m, 4], G[m, 5], G[m, 6], G[m, 7],
-                     G[m, 8], G[m, 9], G[m, 10], G[m, 11]))
+    (:func:`_joint`'s): ``((L_0 · L_1) · …) · tail``."""
+    F = _NO_POSE
+    for j in range(G.shape[0]):  # the tail's row reads Q[i, 0], unused
+        L = _joint(G, j, Q[i, int(G[j, 37])] + G[j, 38])
+        F = L if j == 0 else _tmul(F, L)
+    return F
 
 
 @_jit(inline=True)
@@ -226,19 +231,19 @@ def _frames(Q, i, G, ZO):
     """:func:`_fk` (the same operations: the same bits), and every joint's axis ``ZO[j, :3]``
     and origin ``ZO[j, 3:]`` in the base frame (what :func:`_jac_from` needs)."""
     m = G.shape[0] - 1
-    F = _joint(G, 0, Q[i, int(G[0, 37])] + G[0, 38])
-    for j in range(m):
-        if j > 0:
-            F = _tmul(F, _joint(G, j, Q[i, int(G[j, 37])] + G[j, 38]))
-        # the joint's motion leaves its axis fixed: in the base frame it is R_j a_j through
-        # the frame's origin
-        a0, a1, a2 = G[j, 33], G[j, 34], G[j, 35]
-        ZO[j, 0] = F[0] * a0 + F[1] * a1 + F[2] * a2
-        ZO[j, 1] = F[4] * a0 + F[5] * a1 + F[6] * a2
-        ZO[j, 2] = F[8] * a0 + F[9] * a1 + F[10] * a2
-        ZO[j, 3], ZO[j, 4], ZO[j, 5] = F[3], F[7], F[11]
-    return _tmul(F, (G[m, 0], G[m, 1], G[m, 2], G[m, 3], G[m, 4], G[m, 5], G[m, 6], G[m, 7],
-                     G[m, 8], G[m, 9], G[m, 10], G[m, 11]))
+    F = _NO_POSE
+    for j in range(m + 1):
+        L = _joint(G, j, Q[i, int(G[j, 37])] + G[j, 38])
+        F = L if j == 0 else _tmul(F, L)
+        if j < m:
+            # the joint's motion leaves its axis fixed: in the base frame it is R_j a_j through
+            # the frame's origin
+            a0, a1, a2 = G[j, 33], G[j, 34], G[j, 35]
+            ZO[j, 0] = F[0] * a0 + F[1] * a1 + F[2] * a2
+            ZO[j, 1] = F[4] * a0 + F[5] * a1 + F[6] * a2
+            ZO[j, 2] = F[8] * a0 + F[9] * a1 + F[10] * a2
+            ZO[j, 3], ZO[j, 4], ZO[j, 5] = F[3], F[7], F[11]
+    return F
 
 
 @_jit(inline=True)
@@ -330,27 +335,27 @@ def head_answers(at, u, shift, shift_mid, b_mid, b_half, order, h_lo, h_hi, thro
 
 
 # -- pose errors and SO(3) ---------------------------------------------------------------------
-@_jit(inline=True)
+@_jit
 def _position_error(A, B):
     """The distance between the poses ``A`` and ``B`` (12 values each)."""
     dx, dy, dz = A[3] - B[3], A[7] - B[7], A[11] - B[11]
     return math.sqrt(dx * dx + dy * dy + dz * dz)
 
 
-@_jit(inline=True)
+@_jit
 def _angle(r00, r11, r22, w0, w1, w2):
     """:func:`~robkinet.kinematics.rotation_angle` from the trace terms and the skew part."""
     cos = 0.5 * (r00 + r11 + r22 - 1.0)
     return math.atan2(0.5 * math.sqrt(w0 * w0 + w1 * w1 + w2 * w2 + 1e-12 * 1e-12), cos)
 
 
-@_jit(inline=True)
+@_jit
 def _dot_cols(A, B, i, j):
     """``(A_Rᵀ B_R)[i, j]`` of the poses ``A`` and ``B`` (12 values each)."""
     return A[i] * B[j] + A[4 + i] * B[4 + j] + A[8 + i] * B[8 + j]
 
 
-@_jit(inline=True)
+@_jit
 def _rotation_error(A, B):
     """The geodesic angle of ``A_Rᵀ B_R`` (:func:`~robkinet.kinematics.pose_error`)."""
     return _angle(_dot_cols(A, B, 0, 0), _dot_cols(A, B, 1, 1), _dot_cols(A, B, 2, 2),
@@ -359,7 +364,7 @@ def _rotation_error(A, B):
                   _dot_cols(A, B, 1, 0) - _dot_cols(A, B, 0, 1))
 
 
-@_jit(inline=True)
+@_jit
 def _log_so3(R):
     """:func:`~robkinet.kinematics.log_so3` of ``R`` (9 values, row by row): 3 values."""
     w0, w1, w2 = R[7] - R[5], R[2] - R[6], R[3] - R[1]
@@ -382,14 +387,14 @@ def _log_so3(R):
     return f * w0, f * w1, f * w2
 
 
-@_jit(inline=True)
+@_jit
 def _jl_entry(K, coef, i, j):
     """Entry ``(i, j)`` of :func:`_left_jacobian_inv` from ``K = [x]×`` (9 values)."""
     kk = K[3 * i] * K[j] + K[3 * i + 1] * K[3 + j] + K[3 * i + 2] * K[6 + j]
     return ((1.0 if i == j else 0.0) - 0.5 * K[3 * i + j]) + coef * kk
 
 
-@_jit(inline=True)
+@_jit
 def _left_jacobian_inv(x, y, z):
     """:func:`~robkinet.kinematics.transforms.left_jacobian_inv_so3` at ``(x, y, z)``: 9
     values, row by row."""
@@ -695,7 +700,7 @@ def _step(J, m, n, r, lam, blocked, A, V):
         V[2, i] = s / A[i, i]
 
 
-@_jit(inline=True)
+@_jit
 def _residual(P, Tt, rotation):
     """The pose residual of the pose ``P`` towards ``Tt`` (12 values each): the position error,
     then the rotation vector of ``Ttᵀ P`` (zeros without ``rotation``); 6 values."""
@@ -799,32 +804,53 @@ def _lm(n, Tt, G, lo, hi, turn, region, rotation, iterations, damping, ptol, rto
     m = 6 if rotation else 3
     q, qn = V[0, :n], V[1, :n]
     _project(q, lo, hi, turn, region)
+    for j in range(n):
+        V[1, j] = V[0, j]
     Tp = _pose(Tt)
     lam = damping
-    P = _frames(V, 0, G, ZO)
-    _jac_from(P, ZO, G, Jg)
-    r = _residual(P, Tp, rotation)
-    _residual_jacobian(Jg, Tp, rotation, r, J)
-    for it in range(iterations):
+    P, r = _NO_POSE, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    it = 0
+    # one pass per point: the start (it = 0), then each step's trial point (it = 1, 2, …); every
+    # helper appears once (numba inlines each appearance: compile time)
+    while True:
+        Pn = _frames(V, 1, G, ZO)
+        rn = _residual(Pn, Tp, rotation)
+        if it == 0 or _sq(rn, m) < _sq(r, m):
+            if it > 0:
+                lam = max(lam / 10, 1e-12)
+                for j in range(n):
+                    V[0, j] = V[1, j]
+            r = rn
+            P = Pn
+            if it < iterations or it == 0:  # the last step needs no Jacobian
+                _jac_from(P, ZO, G, Jg)
+                _residual_jacobian(Jg, Tp, rotation, r, J)
+        else:
+            lam = min(lam * 10, 1e6)
+        if it == iterations:
+            break
         if (math.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2]) <= ptol
                 and (not rotation or math.sqrt(r[3] * r[3] + r[4] * r[4] + r[5] * r[5]) <= rtol)):
             break
         for j in range(n):
             blocked[j] = False
-        _step(J, m, n, r, lam, blocked, A, V)
-        # a joint on a limit that the step pushes further out is frozen and the step re-solved
-        # without it
-        anyb = False
-        for j in range(n):
-            if not turn[j] and ((V[0, j] <= lo[j] + 1e-9 and V[2, j] < 0)
-                                or (V[0, j] >= hi[j] - 1e-9 and V[2, j] > 0)):
-                blocked[j] = True
-                anyb = True
-        if anyb:
+        for attempt in range(2):
             _step(J, m, n, r, lam, blocked, A, V)
+            if attempt == 1:
+                for j in range(n):
+                    if blocked[j]:
+                        V[2, j] = 0.0
+                break
+            # a joint on a limit that the step pushes further out is frozen and the step
+            # re-solved without it
+            anyb = False
             for j in range(n):
-                if blocked[j]:
-                    V[2, j] = 0.0
+                if not turn[j] and ((V[0, j] <= lo[j] + 1e-9 and V[2, j] < 0)
+                                    or (V[0, j] >= hi[j] - 1e-9 and V[2, j] > 0)):
+                    blocked[j] = True
+                    anyb = True
+            if not anyb:
+                break
         for j in range(n):  # the trial point, projected (_project, written out here)
             v = V[0, j] + V[2, j]
             if turn[j] and (v < lo[j] or v > hi[j]):
@@ -834,20 +860,7 @@ def _lm(n, Tt, G, lo, hi, turn, region, rotation, iterations, damping, ptol, rto
             V[1, j] = v
         if region.shape[0]:
             _region_project(qn, region)
-        last = it == iterations - 1  # the last step needs no Jacobian
-        Pn = _fk(V, 1, G) if last else _frames(V, 1, G, ZO)
-        rn = _residual(Pn, Tp, rotation)
-        if _sq(rn, m) < _sq(r, m):
-            lam = max(lam / 10, 1e-12)
-            for j in range(n):
-                V[0, j] = V[1, j]
-            r = rn
-            P = Pn
-            if not last:
-                _jac_from(P, ZO, G, Jg)
-                _residual_jacobian(Jg, Tp, rotation, r, J)
-        else:
-            lam = min(lam * 10, 1e6)
+        it += 1
     return P
 
 
