@@ -18,6 +18,12 @@ neither is writable and ``NUMBA_CACHE_DIR`` is unset — in a per-user folder of
 directory); the first call of a fresh install takes ~10–30 s, later processes load them in
 well under a second.
 
+The batch kernels make their scratch arrays once per call (a workspace passed down: nothing is
+allocated per target) and pack each chain in one array (:func:`_pack`); inside, poses are 12
+register values. Every array argument of a compiled helper costs two reference-count calls per
+call, which in the first version of these kernels was most of an FK's time: the hot helpers
+take one or two arrays, the rest of their inputs as values.
+
 A chain is passed as the arrays of :func:`chain_arrays` (``*chain`` below): ``pre (m, 4, 4)``,
 ``rk``, ``rk2 (m, 3, 3)`` (the fixed rotation times ``[axis]×`` and ``[axis]×²``), ``ra (m, 3)``
 (the fixed rotation times the axis), ``axis (m, 3)``, ``prismatic (m,)``, ``index (m,)``,

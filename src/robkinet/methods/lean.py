@@ -10,7 +10,10 @@ describe themselves to the compiled kernels (:meth:`~robkinet.scenarios.Scenario
   hair stricter than :func:`~robkinet.validation.check_poses`: whatever it refuses, and anything
   unusual — another type, shape, dtype or device — takes the batch route, whose torch
   validation raises the documented error); the features, the MLP (float32, from the network's
-  own weights, shared, not copied) and the bounded head in numpy; then the kernels;
+  own weights, shared, not copied) and the bounded head's atan2 and sin / tanh in numpy, the
+  rest of the head and the clamp into the limits in one kernel call
+  (:func:`~robkinet.kinematics.kernels.head_answers`: numpy's float32 operations, the same
+  bytes); then the kernels;
 * **a batch** (:meth:`Plan.answer_batch`): validated and proposed (features, MLP, head) by the
   torch path itself, then per target in one GIL-free kernel, split over
   ``torch.get_num_threads()`` threads;
