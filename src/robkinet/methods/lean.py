@@ -403,7 +403,8 @@ class Plan:
         dtype inside the limits (``NetworkSampler.propose_many``)."""
         x = self.features(a).astype(np.float32, copy=False)
         for w, b, act in self.layers:
-            x = w @ x + b
+            x = np.dot(w, x)  # the BLAS call ``w @ x`` makes (the same bits), a little cheaper
+            x += b
             if act is not None:
                 x = act(x)
         raw = x.reshape(self.heads, self.raw_dim)
