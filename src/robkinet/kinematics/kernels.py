@@ -1001,8 +1001,9 @@ def answer_batch(C, T, starts, first, last, span, base_ur, refine, f32, in_lo, i
                 which[i] = k
             k += 1
         if not passed and end > h:
-            _check_rows(base_ur, starts, Tt, G, Ga, arm_lo, arm_hi, dh, mount, lo, hi, region,
-                        ptol, rtol, w, branch_weight, rs, ws, False, _NO_POSE)
+            if base_ur:  # the starts' arm branches (a joints' start needs no check row)
+                _check_rows(base_ur, starts, Tt, G, Ga, arm_lo, arm_hi, dh, mount, lo, hi,
+                            region, ptol, rtol, w, branch_weight, rs, ws, False, _NO_POSE)
             for r in range(max(k, h) - h, end - h):
                 if _refined(starts[r], rs[r], Tt, base_ur, f32, in_lo, in_hi, G, Ga, arm_lo,
                             arm_hi, dh, mount, lo, hi, region, ptol, rtol, w, branch_weight, c_lo,
