@@ -25,7 +25,8 @@ def _num(x, fmt="{:.2f}", none="not reached"):
 
 def table1_markdown(rows: list[dict]) -> str:
     out = ["| scenario | method | epochs to 98 % DRP (mean; per seed) | paper | factor vs DDPG "
-           "| steps | samples | seconds | final DRP (seed 0, at cap) | cap (epochs) | budget |",
+           "| steps | samples | seconds | final DRP (seed 0, at its last epoch) | cap (epochs) "
+           "| budget |",
            "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         e = r["epochs_to_98_drp"]
