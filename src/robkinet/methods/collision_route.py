@@ -94,7 +94,7 @@ class CollisionRoute:
         out_dim)`` and targets ``T (n, 4, 4)`` (as :meth:`lean.Plan.answer` takes them), every
         answer called ok also collision-free."""
         plan, n = self.plan, len(C)
-        Q, reach, which = plan.answer(C, T, npdt, refine, self._span(n, 0, 1))
+        Q, reach, _ = plan.answer(C, T, npdt, refine, self._span(n, 0, 1))
         ok = reach.copy()
         ok[reach] = self.free(Q[reach], T[reach])
         if not refine:
