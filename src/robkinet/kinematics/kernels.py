@@ -46,7 +46,7 @@ import torch
 from .chains import ChainKernelSpec
 from .transforms import hat_so3
 
-__all__ = ["chain_arrays", "forward", "jacobian", "ur_ik_clamped", "check_joints",
+__all__ = ["chain_arrays", "ur_arm_arrays", "forward", "jacobian", "ur_ik_clamped", "check_joints",
            "check_base_ur", "lm", "answer_batch", "rank_batch", "head_answers", "CHECK_COLUMNS"]
 
 HALF_PI = math.pi / 2
@@ -107,6 +107,17 @@ def chain_arrays(spec: ChainKernelSpec) -> tuple[np.ndarray, ...]:
     return (*(np.ascontiguousarray(t.numpy()) for t in out),
             np.array(spec.prismatic, dtype=np.bool_), np.array(spec.index, dtype=np.int64),
             np.array(spec.offset, dtype=np.float64), np.array(spec.tail, dtype=np.float64))
+
+
+def ur_arm_arrays(spec) -> tuple:
+    """A mounted UR arm's kernel arrays (:class:`~robkinet.scenarios.UrArmKernelSpec`):
+    ``(chain, lower, upper, dh, mount)`` — its chain's :func:`chain_arrays`, its joint limits,
+    the DH table as rows (a, d, cos α, sin α) and the mount's 4 x 4 pose, float64 C-contiguous."""
+    as64 = lambda x: np.ascontiguousarray(np.array(x, dtype=np.float64))  # noqa: E731
+    dh = torch.tensor(spec.dh, dtype=torch.float64).view(3, 6)
+    rows = torch.stack([dh[0], dh[1], torch.cos(dh[2]), torch.sin(dh[2])]).numpy()
+    return (chain_arrays(spec.chain), as64(spec.chain.lower), as64(spec.chain.upper), as64(rows),
+            as64(np.reshape(spec.mount, (4, 4))))
 
 
 # -- 4 x 4 rigid transforms ------------------------------------------------------------------

@@ -266,11 +266,7 @@ class Plan:
             arm = spec.arm
             if arm is None or self.out_dim != 3:
                 raise _Unsupported
-            self.arm = kernels.chain_arrays(arm.chain)
-            self.a_lo, self.a_hi = as64(arm.chain.lower), as64(arm.chain.upper)
-            dh = torch.tensor(arm.dh, dtype=torch.float64).view(3, 6)
-            self.dh = as64(torch.stack([dh[0], dh[1], torch.cos(dh[2]), torch.sin(dh[2])]).numpy())
-            self.mount = as64(np.reshape(arm.mount, (4, 4)))
+            self.arm, self.a_lo, self.a_hi, self.dh, self.mount = kernels.ur_arm_arrays(arm)
             self.branch_w = float(arm.rotation_weight)
         self._starts = {}
         defaults = inspect.signature(refinement.refine).parameters

@@ -146,10 +146,10 @@ class AmmrScenario(Scenario):
         return q, take(pos), take(rot), take(inside)
 
     def clear_branch(self, base: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
-        """From bases ``(n, 3)``: the arm ``(n, 6)`` of each target's first IK branch, by
-        :meth:`best_branch`'s cost, that reaches the target within the limits and is
-        collision-free (:attr:`collision`), else the best branch; without a collision check, and
-        wherever the best branch passes, the best branch."""
+        """From bases ``(n, 3)``: the arm ``(n, 6)`` of each target's first IK branch, by pose
+        cost, that reaches the target within the limits and is collision-free
+        (:attr:`collision`, :meth:`_first_free_branch`), else :meth:`best_branch`'s; without a
+        collision check, the best branch."""
         q, _, _, _ = self.best_branch(base, targets)
         if self.collision is None or not len(base):
             return q
@@ -159,25 +159,30 @@ class AmmrScenario(Scenario):
         lo, hi = self.arm.limits_like(Q)
         passes = (((Q >= lo) & (Q <= hi)).all(-1) & (pos <= self.position_tolerance)
                   & (rot <= self.rotation_tolerance))
-        cost = torch.where(passes, (pos + ROT_WEIGHT * rot).detach(), torch.full_like(pos, math.inf))
-        order = cost.argsort(dim=-1, stable=True)
-        base64 = base.detach().double()
-        # the best branch first (where some branch passes, it is one that does), then the others
-        todo = passes.any(-1).nonzero().flatten()
-        arm = q[todo]
-        for j in range(Q.shape[-2] + 1):
-            if j:
-                k = order[todo, j - 1]
-                ok = passes[todo, k]
-                todo, arm = todo[ok], Q[todo[ok], k[ok]]
+        cost = torch.where(passes, pos + ROT_WEIGHT * rot, torch.full_like(pos, math.inf))
+        chosen = self._first_free_branch(base.detach().double().numpy(), Q.detach().double().numpy(),
+                                         cost.detach().argsort(dim=-1, stable=True).numpy(),
+                                         passes.sum(-1).numpy())
+        rows = np.nonzero(chosen >= 0)[0]
+        q[rows] = Q[rows, chosen[rows]].to(q)
+        return q
+
+    def _first_free_branch(self, base: np.ndarray, Q: np.ndarray, order: np.ndarray,
+                           count: np.ndarray) -> np.ndarray:
+        """``(n,)``: for each base ``(n, 3)`` the index of the first of its branches ``Q (n, 8,
+        6)`` taken in ``order (n, 8)`` among the first ``count (n,)`` (those that pass) that is
+        collision-free, or -1 where none is (float64 numpy in)."""
+        chosen = np.full(len(Q), -1, dtype=np.int64)
+        todo = np.nonzero(count > 0)[0]
+        for j in range(Q.shape[1]):
             if not len(todo):
                 break
-            free = torch.from_numpy(self.collision.collision_free_unchecked(
-                torch.cat([base64[todo], arm.detach().double()], -1).numpy()))
-            if j:
-                q[todo[free]] = arm[free].to(q)
+            k = order[todo, j]
+            free = self.collision.collision_free_unchecked(np.concatenate([base[todo], Q[todo, k]], 1))
+            chosen[todo[free]] = k[free]
             todo = todo[~free]
-        return q
+            todo = todo[count[todo] > j + 1]
+        return chosen
 
     def _sample_labelled(self, n, generator):
         """Bolts, each with a base (and arm branch) that reaches it, found by rejection: bases
@@ -314,15 +319,9 @@ class AmmrDC(AmmrScenario):
         arm = Q[np.arange(n), order[:, 0]]
         for i in np.nonzero(count == 0)[0]:  # none passes: the kernels' best branch
             arm[i] = k.check_base_ur(B[i:i + 1], T[i], *best_args)[0, 4:]
-        todo = np.nonzero(count > 0)[0]
-        for j in range(8):
-            if not len(todo):
-                break
-            branch = Q[todo, order[todo, j]]
-            free = self.collision.collision_free_unchecked(np.concatenate([B[todo], branch], 1))
-            arm[todo[free]] = branch[free]
-            todo = todo[~free]
-            todo = todo[count[todo] > j + 1]
+        chosen = self._first_free_branch(B, Q, order, count)
+        rows = np.nonzero(chosen >= 0)[0]
+        arm[rows] = Q[rows, chosen[rows]]
         return torch.from_numpy(arm).to(dtype=base.dtype, device=base.device)
 
     def _kernel_branch_args(self):
@@ -338,10 +337,7 @@ class AmmrDC(AmmrScenario):
             if spec is not None:
                 arm = spec.arm
                 as64 = lambda x: np.ascontiguousarray(np.array(x, dtype=np.float64))  # noqa: E731
-                dh = torch.tensor(arm.dh, dtype=torch.float64).view(3, 6)
-                dh = as64(torch.stack([dh[0], dh[1], torch.cos(dh[2]), torch.sin(dh[2])]).numpy())
-                chain, mount = kernels.chain_arrays(arm.chain), as64(np.reshape(arm.mount, (4, 4)))
-                a_lo, a_hi = as64(arm.chain.lower), as64(arm.chain.upper)
+                chain, a_lo, a_hi, dh, mount = kernels.ur_arm_arrays(arm)
                 ptol, rtol = float(spec.position_tolerance), float(spec.rotation_tolerance)
                 best = (*chain, a_lo, a_hi, dh, mount, as64(self.lower.numpy()),
                         as64(self.upper.numpy()), as64(spec.region), ptol, rtol,
