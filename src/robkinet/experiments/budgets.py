@@ -67,7 +67,11 @@ class Budget:
         """Epochs every Ray Tune trial on ``scenario`` trains at most (ASHA's ``max_t``): the
         first :attr:`trial_epochs` of :meth:`search_schedule`, the same for every method
         (planar2 at ``full``: 100 of 1,000), so a trial's epochs are those of a Table 1 run."""
-        schedule = self.search_schedule(scenario)
+        return self.trial_length(self.search_schedule(scenario))
+
+    def trial_length(self, schedule: int) -> int:
+        """Epochs a trial of a ``schedule``-epoch config trains: its first :attr:`trial_epochs`
+        (all of them when that is None)."""
         return schedule if self.trial_epochs is None else min(self.trial_epochs, schedule)
 
 

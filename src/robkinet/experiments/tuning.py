@@ -185,7 +185,7 @@ def search_spec(scenario: str, method: str, budget: str = "smoke", *, num_sample
     space = space if space is not None else SPACES[b.name]
     base = base_config(scenario, method, b).replace(
         **{"epochs": b.search_schedule(scenario), "threads": 1, "grad_pca": 0, **(overrides or {})})
-    per_trial = base.epochs if b.trial_epochs is None else min(b.trial_epochs, base.epochs)
+    per_trial = b.trial_length(base.epochs)
     points = space.sample(num_samples, method=method)
     spec = {"scenario": scenario, "method": method, "budget": b.name, "metric": metric,
             "asha_metric": "accuracy" if metric == "accuracy" else "drp",
