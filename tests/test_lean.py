@@ -3,6 +3,7 @@ the ordinary torch path answers, raises what it raises, and is really taken."""
 
 from __future__ import annotations
 
+import math
 import os
 import subprocess
 import sys
@@ -184,6 +185,49 @@ def test_the_compiled_head_gives_the_numpy_heads_bytes(bound, angular, samplers)
                 assert got.tobytes() == want.tobytes(), (type(s.scenario).__name__, bound, dtype, i)
 
 
+@pytest.mark.parametrize("bound, angular", [("sin", True), ("tanh", False), ("clamp", True)])
+def test_a_batchs_compiled_head_is_the_torch_heads_to_an_ulp(bound, angular, samplers):
+    """Plan.propose_batch (the body in torch, the head and the clamp into the limits in
+    kernels.heads_batch, split over two threads) gives what NetworkSampler.propose_many gives,
+    within two float32 ulps (torch's float32 atan2 and sin are not libm's), outputs pushed onto
+    the head's bounds and the limits included, in both dtypes; inside the limits; the same bytes
+    on 1 and 2 threads."""
+    pytest.importorskip("numba")
+    cases = []
+    for scenario in ("planar2", "ammr-wbc", "kinova"):
+        scn = samplers(scenario).scenario if scenario == "kinova" else rk.scenario(scenario)
+        s = rk.make_sampler("robkinet").setup(scn, rk.TrainConfig(hidden=(16, 16), bound=bound,
+                                                                  angular=angular, heads=3))
+        with torch.no_grad():
+            for p in s.net.parameters():
+                p.mul_(4.0)
+        cases.append(s)
+    threads = torch.get_num_threads()
+    for s in [*cases, samplers("z1")]:
+        plan = lean.plan(s)
+        assert plan is not None and plan.head_consts is not None
+        for dtype in (torch.float32, torch.float64):
+            T = s.scenario.sample_targets(4 * lean.MIN_PER_THREAD + 3, seed=4, dtype=dtype)
+            with torch.no_grad():
+                want = s.propose_many(T, s.heads)
+                torch.set_num_threads(2)
+                try:
+                    got = plan.propose_batch(T)
+                    torch.set_num_threads(1)
+                    got1 = plan.propose_batch(T)
+                finally:
+                    torch.set_num_threads(threads)
+            assert got.dtype == want.dtype == dtype and got.shape == want.shape
+            assert torch.equal(got, got1)
+            # an ulp of the largest term (an angle, a mid-range, a half-range: up to ~2 pi)
+            ulp = np.spacing(np.maximum(np.abs(want.numpy()), 4.0).astype(np.float32))
+            err = (got.double() - want.double()).abs().numpy()
+            assert (err <= 2 * ulp).all(), (type(s.scenario).__name__, bound, dtype, err.max())
+            inf = torch.full((s.scenario.out_dim,), math.inf, dtype=dtype)
+            lo, hi = s.scenario.inside_limits(-inf), s.scenario.inside_limits(inf)
+            assert bool(((got >= lo) & (got <= hi)).all())
+
+
 # -- invalid input: the same errors --------------------------------------------------------------
 def _bad_inputs(T):
     one = T[:1]
@@ -232,6 +276,27 @@ def test_invalid_input_gives_the_same_error_as_the_torch_path(name, samplers):
             want = _outcome(lambda: s.sample(T[:1], **kwargs))  # noqa: B023
         assert _outcome(lambda: s.sample(T[:1], **kwargs)) == want  # noqa: B023
         assert want.startswith("InvalidInputError")
+
+
+def test_the_kernels_sincos_is_libms_to_1_2e_16():
+    """kernels.sincos (the joints' sin and cos: one reduction by pi/2, fdlibm's polynomials)
+    against math.sin / math.cos: within 1.2e-16 over joint ranges and beyond, every quadrant's
+    edges (multiples of pi/4) included; libm's own values past the reduction's range, for inf
+    and NaN."""
+    pytest.importorskip("numba")
+    from robkinet.kinematics import kernels
+
+    rng = np.random.default_rng(3)
+    xs = [*rng.uniform(-7.0, 7.0, 20_000), *rng.uniform(-1e-3, 1e-3, 2_000),
+          *rng.uniform(-2e3, 2e3, 5_000), *(k * math.pi / 4 for k in range(-40, 41)),
+          0.0, -0.0, 1e-300, -5e-324, math.nextafter(kernels.SINCOS_REDUCED, 0.0)]
+    for x in xs:
+        s, c = kernels.sincos(x)
+        assert abs(s - math.sin(x)) <= 1.2e-16 and abs(c - math.cos(x)) <= 1.2e-16, x
+    for x in (kernels.SINCOS_REDUCED, -3e7, 1e300):
+        assert kernels.sincos(x) == (math.sin(x), math.cos(x))
+    for x in (math.inf, -math.inf, math.nan):
+        assert all(math.isnan(v) for v in kernels.sincos(x))
 
 
 # -- kernels against the torch chains ------------------------------------------------------------

@@ -47,7 +47,8 @@ from .chains import ChainKernelSpec
 from .transforms import hat_so3
 
 __all__ = ["chain_arrays", "ur_arm_arrays", "forward", "jacobian", "ur_ik_clamped", "check_joints",
-           "check_base_ur", "lm", "answer_batch", "rank_batch", "head_answers", "CHECK_COLUMNS"]
+           "check_base_ur", "lm", "answer_batch", "rank_batch", "head_answers", "heads_batch",
+           "CHECK_COLUMNS"]
 
 HALF_PI = math.pi / 2
 TWO_PI = 2 * math.pi
@@ -150,6 +151,54 @@ def _pack(pre, rk, rk2, ra, axis, prism, index, offset, tail):
     return G
 
 
+# -- sin and cos together (what a joint's transform needs) ---------------------------------------
+# fdlibm's (Sun's freely distributable libm) polynomials on [-pi/4, pi/4] and its Cody–Waite
+# reduction by pi/2 (a 33-bit leading part, so n · PIO2_1 is exact for |n| < 2^20)
+_S1, _S2, _S3, _S4, _S5, _S6 = (-1.66666666666666324348e-01, 8.33333333332248946124e-03,
+                                -1.98412698298579493134e-04, 2.75573137070700676789e-06,
+                                -2.50507602534068634195e-08, 1.58969099521155010221e-10)
+_C1, _C2, _C3, _C4, _C5, _C6 = (4.16666666666666019037e-02, -1.38888888888741095749e-03,
+                                2.48015872894767294178e-05, -2.75573143513906633035e-07,
+                                2.08757232129817482790e-09, -1.13596475577881948265e-11)
+_INV_PIO2 = 6.36619772367581382433e-01
+_PIO2_1, _PIO2_1T = 1.57079632673412561417e00, 6.07710050650619224932e-11
+#: beyond this |x| the reduction above loses bits: libm's sin and cos instead
+SINCOS_REDUCED = 1e5
+
+
+@_jit(inline=True)
+def _sincos(x):
+    """``(sin x, cos x)`` within 1.2e-16 of libm's (``tests/test_lean.py``), about twice as
+    fast as the two libm calls (one reduction, no branch on the quadrant): the FK's joints
+    spend most of their time here. ``|x| >= SINCOS_REDUCED``, inf and NaN: libm's."""
+    if not abs(x) < SINCOS_REDUCED:
+        return math.sin(x), math.cos(x)
+    n = np.floor(x * _INV_PIO2 + 0.5)
+    r = x - n * _PIO2_1
+    w = n * _PIO2_1T
+    y0 = r - w  # x - n pi/2 = y0 + y1
+    y1 = (r - y0) - w
+    z = y0 * y0
+    v = z * y0
+    p = _S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * _S6)))
+    s = y0 - ((z * (0.5 * y1 - v * p) - y1) - v * _S1)
+    p = z * (_C1 + z * (_C2 + z * (_C3 + z * (_C4 + z * (_C5 + z * _C6)))))
+    hz = 0.5 * z
+    u = 1.0 - hz
+    c = u + (((1.0 - u) - hz) + (z * p - y0 * y1))
+    k = int(n)  # the quadrant: sin, cos = (s, c), (c, -s), (-s, -c), (-c, s)
+    odd = (k & 1) == 1
+    a = c if odd else s
+    b = s if odd else c
+    return (1.0 - 2.0 * ((k >> 1) & 1)) * a, (1.0 - 2.0 * (((k + 1) >> 1) & 1)) * b
+
+
+@_jit
+def sincos(x):
+    """:func:`_sincos` of one float (the tests' entry point)."""
+    return _sincos(x)
+
+
 @_jit(inline=True)
 def _joint(G, j, x):
     """Joint ``j``'s transform at coordinate ``x``, ``pre[j] · motion(x)`` (the tail, row ``m``:
@@ -162,7 +211,8 @@ def _joint(G, j, x):
         return (G[j, 0], G[j, 1], G[j, 2], G[j, 3] + x * G[j, 30],
                 G[j, 4], G[j, 5], G[j, 6], G[j, 7] + x * G[j, 31],
                 G[j, 8], G[j, 9], G[j, 10], G[j, 11] + x * G[j, 32])
-    s, c1 = math.sin(x), 1.0 - math.cos(x)
+    s, c = _sincos(x)
+    c1 = 1.0 - c
     return (G[j, 0] + s * G[j, 12] + c1 * G[j, 21], G[j, 1] + s * G[j, 13] + c1 * G[j, 22],
             G[j, 2] + s * G[j, 14] + c1 * G[j, 23], G[j, 3],
             G[j, 4] + s * G[j, 15] + c1 * G[j, 24], G[j, 5] + s * G[j, 16] + c1 * G[j, 25],
@@ -349,6 +399,39 @@ def head_answers(at, u, shift, shift_mid, b_mid, b_half, order, h_lo, h_hi, thro
             if mode == 1 or (mode == 2 and through[j]):
                 c = v + (c - v)
             out[k, j] = _np_min(_np_max(c, lo[j]), hi[j])  # c exactly, in lo's dtype
+
+
+@_jit(nogil=True)
+def heads_batch(raw, first, last, gather, n_ang, squash, shift, shift_mid, b_mid, b_half, order,
+                h_lo, h_hi, through, mode, lo, hi, C):
+    """``C[i] (heads, out_dim)`` for targets ``first … last - 1``: every head's answer from the
+    network body's raw outputs ``raw (n, heads · raw_dim)`` (float32), as float64 values of
+    ``lo``'s dtype (the answers'), inside ``lo``/``hi``. Per head: the raw columns
+    ``gather`` (``[sin parts | cos parts | bounded]``, ``n_ang`` angles), ``atan2`` in float64 of
+    the float32 values, ``squash`` (0 none, 1 ``sin``, 2 ``tanh``) of the bounded ones in
+    float32, then :func:`head_answers`. :class:`~robkinet.nn.BoundedHead` followed by
+    ``Scenario.inside_limits`` (torch's float32 ``atan2`` and ``sin`` are within an ulp of
+    these). Releases the GIL: threads may fill disjoint ranges."""
+    h = C.shape[1]
+    raw_dim = raw.shape[1] // h
+    nb = gather.shape[0] - 2 * n_ang
+    at = np.empty((h, n_ang))
+    u = np.empty((h, nb), dtype=np.float32)
+    for i in range(first, last):
+        for k in range(h):
+            o = k * raw_dim
+            for a in range(n_ang):
+                at[k, a] = math.atan2(np.float64(raw[i, o + gather[a]]),
+                                      np.float64(raw[i, o + gather[n_ang + a]]))
+            for b in range(nb):
+                x = raw[i, o + gather[2 * n_ang + b]]
+                if squash == 1:
+                    x = np.sin(x)
+                elif squash == 2:
+                    x = np.tanh(x)
+                u[k, b] = x
+        head_answers(at, u, shift, shift_mid, b_mid, b_half, order, h_lo, h_hi, through, mode, lo,
+                     hi, C[i])
 
 
 # -- pose errors and SO(3) ---------------------------------------------------------------------
@@ -538,7 +621,7 @@ def _check_joints(Q, T, G, lo, hi, region, ptol, rtol, w, out, known, P0):
 @_jit
 def _dh_link(th, a, d, ca, sa, A):
     """``A`` = a standard DH link (:meth:`~robkinet.kinematics.DHChain.link_transforms`)."""
-    ct, st = math.cos(th), math.sin(th)
+    st, ct = _sincos(th)
     A[0, 0], A[0, 1], A[0, 2], A[0, 3] = ct, -st * ca, st * sa, a * ct
     A[1, 0], A[1, 1], A[1, 2], A[1, 3] = st, ct * ca, -ct * sa, a * st
     A[2, 0], A[2, 1], A[2, 2], A[2, 3] = 0.0, sa, ca, d

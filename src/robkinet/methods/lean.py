@@ -14,9 +14,11 @@ describe themselves to the compiled kernels (:meth:`~robkinet.scenarios.Scenario
   rest of the head and the clamp into the limits in one kernel call
   (:func:`~robkinet.kinematics.kernels.head_answers`: numpy's float32 operations, the same
   bytes); then the kernels;
-* **a batch** (:meth:`Plan.answer_batch`): validated and proposed (features, MLP, head) by the
-  torch path itself, then per target in one GIL-free kernel, split over
-  ``torch.get_num_threads()`` threads;
+* **a batch**: validated by the torch path itself, its features and the MLP in torch (whose
+  GEMMs use torch's threads), then the head and the clamp into the limits
+  (:meth:`Plan.propose_batch`) and everything below (:meth:`Plan.answer_batch`) per target in
+  GIL-free kernels, the batch split over ``torch.get_num_threads()`` threads (torch's
+  elementwise head ran slower on two threads than on one);
 * in the kernels (:mod:`robkinet.kinematics.kernels`): the exact check of every head in
   float64, the ranking, the refinement (Levenberg–Marquardt from the best head, then the other
   heads best first, then the seeded random restarts) and its re-check.
@@ -234,6 +236,12 @@ class Plan:
             inf = torch.full((self.out_dim,), math.inf, dtype=dt)
             self.inward[npdt] = (scenario.inside_limits(-inf).numpy().copy(),
                                  scenario.inside_limits(inf).numpy().copy())
+        # a batch's head (kernels.heads_batch): the raw columns, the squash, head_answers'
+        # constants and the limits, per answers' dtype
+        if self.head_consts is not None:
+            squash = {"clamp": 0, "sin": 1, "tanh": 2}[head.bound]
+            self.batch_head = {npdt: (self.gather, self.n_ang, squash, *self.head_consts,
+                                      *self.inward[npdt]) for npdt in self.inward}
         self.inward64 = {t: tuple(np.asarray(v, dtype=np.float64) for v in lim)
                          for t, lim in self.inward.items()}
         # -- features
@@ -318,7 +326,7 @@ class Plan:
     def answer_batch(self, cand: torch.Tensor, targets: torch.Tensor, refine: bool = False
                      ) -> tuple[torch.Tensor, torch.Tensor]:
         """``sample(targets, refine=refine)`` for a validated CPU batch from every head's
-        answers ``cand (n, heads, out_dim)`` (``NetworkSampler.propose_many``, in the targets'
+        answers ``cand (n, heads, out_dim)`` (:meth:`propose_batch`, in the targets'
         dtype): the ranking, the refinement, the other heads and the restarts of every target
         in the kernels (:func:`~robkinet.kinematics.kernels.answer_batch`), split over
         ``torch.get_num_threads()`` threads for large batches. Same answers as the ordinary
@@ -328,6 +336,22 @@ class Plan:
         T = np.ascontiguousarray(targets.detach().numpy(), dtype=np.float64)
         Q, ok, _ = self.answer(C, T, npdt, refine)
         return torch.from_numpy(Q.astype(npdt)), torch.from_numpy(ok)
+
+    def propose_batch(self, targets: torch.Tensor) -> torch.Tensor:
+        """``NetworkSampler.propose_many(targets, heads)`` for validated CPU ``targets (n, 4,
+        4)``: every head's answer ``(n, heads, out_dim)`` in the targets' dtype. The features and
+        the network's body in torch (its GEMMs use torch's threads), the head and the clamp into
+        the limits in :func:`~robkinet.kinematics.kernels.heads_batch`, split over
+        ``torch.get_num_threads()`` threads like :meth:`answer` (the same values as the torch
+        head to rounding: its float32 ``atan2`` and ``sin`` may be an ulp apart)."""
+        raw = self.net.body(self.scenario.features_unchecked(targets).to(torch.float32))
+        npdt = np.float32 if targets.dtype == torch.float32 else np.float64
+        if self.head_consts is None:  # constants the kernel does not take: torch's head
+            out = self.net.head(raw.unflatten(-1, (self.heads, self.raw_dim)))
+            return self.scenario.inside_limits(out.to(targets.dtype))
+        C = np.empty((len(raw), self.heads, self.out_dim))
+        _in_parts(len(C), self.k.heads_batch, raw.numpy(), rest=self.batch_head[npdt] + (C,))
+        return torch.from_numpy(C.astype(npdt, copy=False))
 
     @property
     def candidates(self) -> int:
@@ -357,15 +381,8 @@ class Plan:
                 span = np.empty((n, 2), dtype=np.int64)
                 span[:, 0], span[:, 1] = 0, self.candidates
         refine = bool(refine)
-        rest = (span, *self._fixed[npdt, refine], Q, ok, which)
-        starts = self.starts(npdt)
-        parts = _split(n, torch.get_num_threads()) if n >= 2 * MIN_PER_THREAD else None
-        if parts is None or len(parts) == 1:
-            self.k.answer_batch(C, T, starts, 0, n, *rest)
-        else:  # the kernel releases the GIL: disjoint ranges of the batch in parallel
-            for f in [_pool().submit(self.k.answer_batch, C, T, starts, a, b, *rest)
-                      for a, b in parts]:
-                f.result()
+        _in_parts(n, self.k.answer_batch, C, T, self.starts(npdt),
+                  rest=(span, *self._fixed[npdt, refine], Q, ok, which))
         calls["lean"] += n
         if refine:
             calls["restarts"] += (int(which[0] >= self.heads or not ok[0]) if n == 1 else
@@ -506,6 +523,17 @@ _NO_MOUNT = np.eye(4)
 #: thread's start costs more than it saves)
 MIN_PER_THREAD = 32
 _workers = None
+
+
+def _in_parts(n: int, kernel, *args, rest=()) -> None:
+    """``kernel(*args, first, last, *rest)`` over ``[0, n)``: one call, or for a large batch
+    disjoint ranges on ``torch.get_num_threads()`` threads (the kernels release the GIL)."""
+    parts = _split(n, torch.get_num_threads()) if n >= 2 * MIN_PER_THREAD else [(0, n)]
+    if len(parts) == 1:
+        kernel(*args, 0, n, *rest)
+        return
+    for f in [_pool().submit(kernel, *args, a, b, *rest) for a, b in parts]:
+        f.result()
 
 
 def _split(n: int, threads: int) -> list[tuple[int, int]]:

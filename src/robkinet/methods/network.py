@@ -51,8 +51,9 @@ class NetworkSampler(Sampler):
 
     def _sample_fast(self, targets, refine):
         """The fast path (:mod:`robkinet.methods.lean`) where it applies: one CPU target
-        entirely in numpy and the kernels; a batch validated and proposed by the torch path
-        (the same errors, the same heads), then ranked, refined and checked in the kernels;
+        entirely in numpy and the kernels; a batch validated by the torch path (the same
+        errors), its features and the network's body in torch, the head, the ranking, the
+        refinement and the checks in the kernels;
         with a collision model, through :mod:`~robkinet.methods.collision_route`."""
         plan = self._plan()
         if plan is None:
@@ -68,7 +69,7 @@ class NetworkSampler(Sampler):
         if not targets.is_cpu or len(targets) == 0:
             return None
         with torch.no_grad():
-            return route.answer_batch(self.propose_many(targets, self.heads), targets, refine)
+            return route.answer_batch(plan.propose_batch(targets), targets, refine)
 
     def _plan(self):
         """This sampler's fast-path plan, or ``None`` where the fast path does not apply (it is
