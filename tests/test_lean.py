@@ -299,6 +299,43 @@ def test_the_kernels_sincos_is_libms_to_1_2e_16():
         assert all(math.isnan(v) for v in kernels.sincos(x))
 
 
+def test_a_batch_the_validity_kernel_passes_is_one_torchs_validation_passes(samplers):
+    """kernels.plainly_valid_poses (the batch route's validation) is a hair stricter than
+    Sampler._targets: poses pushed around each of its limits (last row, orthonormality, size)
+    that the kernel passes, torch passes unchanged; NaN, inf, a wrong last row, a skewed
+    rotation or a float32-overflowing value it leaves to torch (which raises for them)."""
+    pytest.importorskip("numba")
+    from robkinet.kinematics import kernels
+
+    s = samplers("ur5")
+    T = s.scenario.sample_targets(40, seed=8, dtype=torch.float64)
+    assert kernels.plainly_valid_poses(T.numpy()) and kernels.plainly_valid_poses(T.float().numpy())
+    g = torch.Generator().manual_seed(0)
+    passed = 0
+    scales = (1e-7, 5e-7, 1e-6, 2e-6, 1e-5, 2e-5, 5e-5, 1e-4, 2e-4)
+    for part, scale in [(p, k) for p in ("last row", "rotation") for k in scales]:
+        for dtype in (torch.float32, torch.float64):
+            P = T.clone()
+            if part == "last row":
+                P[:, 3, :] += scale * torch.randn(len(P), 4, generator=g, dtype=torch.float64)
+            else:
+                P[:, :3, :3] += scale * torch.randn(len(P), 3, 3, generator=g, dtype=torch.float64)
+            P = P.to(dtype)
+            for i in range(len(P)):
+                if kernels.plainly_valid_poses(P[i : i + 1].numpy()):
+                    passed += 1
+                    assert torch.equal(s._targets(P[i : i + 1]), P[i : i + 1])
+    assert 0 < passed < 2 * 2 * len(scales) * len(T)  # both outcomes were tried
+    beyond = T[:1].clone()
+    beyond[0, 2, 3] = 3.45e38  # past float32's range, which the network works in
+    for what, bad in [*_bad_inputs(T.float()).items(), ("past float32", beyond)]:
+        if isinstance(bad, torch.Tensor) and bad.dim() == 3 and bad.numel() and bad.dtype in (
+                torch.float32, torch.float64) and not bad.requires_grad:
+            assert not kernels.plainly_valid_poses(bad.numpy()), what
+            with pytest.raises(rk.InvalidInputError):
+                s.sample(bad)
+
+
 # -- kernels against the torch chains ------------------------------------------------------------
 PRISMATIC_URDF = """<robot name="slider">
   <link name="base"/><link name="a"/><link name="b"/><link name="c"/><link name="tip"/>

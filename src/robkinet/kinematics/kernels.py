@@ -48,7 +48,7 @@ from .transforms import hat_so3
 
 __all__ = ["chain_arrays", "ur_arm_arrays", "forward", "jacobian", "ur_ik_clamped", "check_joints",
            "check_base_ur", "lm", "answer_batch", "rank_batch", "head_answers", "heads_batch",
-           "CHECK_COLUMNS"]
+           "plainly_valid_poses", "CHECK_COLUMNS"]
 
 HALF_PI = math.pi / 2
 TWO_PI = 2 * math.pi
@@ -432,6 +432,36 @@ def heads_batch(raw, first, last, gather, n_ang, squash, shift, shift_mid, b_mid
                 u[k, b] = x
         head_answers(at, u, shift, shift_mid, b_mid, b_half, order, h_lo, h_hi, through, mode, lo,
                      hi, C[i])
+
+
+@_jit
+def plainly_valid_poses(T):
+    """Whether every pose of ``T (n, 4, 4)`` surely passes :func:`~robkinet.validation.check_poses`
+    and the samplers' float32-range check, a hair stricter than they are (computed in float64):
+    finite, every value below 3e38 in size, last row within 0.9e-6 of ``[0, 0, 0]`` and 1e-5 of
+    1, rotation columns orthonormal within 0.99e-4. ``False`` says only "let torch decide"."""
+    if T.shape[1] != 4 or T.shape[2] != 4:
+        return False
+    for i in range(T.shape[0]):
+        big = 0.0
+        for r in range(4):
+            for c in range(4):
+                v = abs(np.float64(T[i, r, c]))
+                if not v <= 3e38:  # NaN too
+                    return False
+        if not (abs(np.float64(T[i, 3, 0])) <= 0.9e-6 and abs(np.float64(T[i, 3, 1])) <= 0.9e-6
+                and abs(np.float64(T[i, 3, 2])) <= 0.9e-6
+                and abs(np.float64(T[i, 3, 3]) - 1.0) <= 1.0e-5):
+            return False
+        for a in range(3):
+            for b in range(a + 1):
+                d = 0.0
+                for r in range(3):
+                    d += np.float64(T[i, r, a]) * np.float64(T[i, r, b])
+                big = max(big, abs(d - 1.0) if a == b else abs(d))
+        if big > 0.99e-4:
+            return False
+    return True
 
 
 # -- pose errors and SO(3) ---------------------------------------------------------------------

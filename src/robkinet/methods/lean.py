@@ -337,21 +337,42 @@ class Plan:
         Q, ok, _ = self.answer(C, T, npdt, refine)
         return torch.from_numpy(Q.astype(npdt)), torch.from_numpy(ok)
 
+    def plainly_valid(self, targets) -> bool:
+        """Whether ``targets`` is a CPU batch ``(n >= 1, 4, 4)`` of float32 or float64 poses that
+        ``Sampler._targets`` surely passes unchanged
+        (:func:`~robkinet.kinematics.kernels.plainly_valid_poses`); ``False``: let it decide."""
+        if not (type(targets) is torch.Tensor and targets.is_cpu and targets.dim() == 3
+                and targets.shape[0] > 0 and targets.shape[1:] == (4, 4)
+                and targets.dtype in (torch.float32, torch.float64) and not targets.requires_grad):
+            return False
+        try:
+            a = targets.numpy()
+        except (RuntimeError, TypeError):  # e.g. a tensor with its negative bit set
+            return False
+        return bool(self.k.plainly_valid_poses(a))
+
     def propose_batch(self, targets: torch.Tensor) -> torch.Tensor:
         """``NetworkSampler.propose_many(targets, heads)`` for validated CPU ``targets (n, 4,
-        4)``: every head's answer ``(n, heads, out_dim)`` in the targets' dtype. The features and
-        the network's body in torch (its GEMMs use torch's threads), the head and the clamp into
-        the limits in :func:`~robkinet.kinematics.kernels.heads_batch`, split over
-        ``torch.get_num_threads()`` threads like :meth:`answer` (the same values as the torch
-        head to rounding: its float32 ``atan2`` and ``sin`` may be an ulp apart)."""
-        raw = self.net.body(self.scenario.features_unchecked(targets).to(torch.float32))
+        4)``: every head's answer ``(n, heads, out_dim)`` in the targets' dtype. Split like
+        :meth:`answer` (a large batch over ``torch.get_num_threads()`` threads, each part on
+        one): the features and the network's body in torch, the head and the clamp into the
+        limits in :func:`~robkinet.kinematics.kernels.heads_batch` (the torch head's values to
+        rounding: its float32 ``atan2`` and ``sin`` may be an ulp apart; a part's body gives the
+        bits of the whole batch's, so any thread count gives the same answers)."""
         npdt = np.float32 if targets.dtype == torch.float32 else np.float64
         if self.head_consts is None:  # constants the kernel does not take: torch's head
+            raw = self.net.body(self.scenario.features_unchecked(targets).to(torch.float32))
             out = self.net.head(raw.unflatten(-1, (self.heads, self.raw_dim)))
             return self.scenario.inside_limits(out.to(targets.dtype))
-        C = np.empty((len(raw), self.heads, self.out_dim))
-        _in_parts(len(C), self.k.heads_batch, raw.numpy(), rest=self.batch_head[npdt] + (C,))
+        C = np.empty((len(targets), self.heads, self.out_dim))
+        _in_parts(len(C), self._propose_part, targets, npdt, C)
         return torch.from_numpy(C.astype(npdt, copy=False))
+
+    def _propose_part(self, targets, npdt, C, first: int, last: int) -> None:
+        with torch.no_grad():  # (grad mode is per thread)
+            x = self.scenario.features_unchecked(targets[first:last]).to(torch.float32)
+            raw = self.net.body(x)
+        self.k.heads_batch(raw.numpy(), 0, last - first, *self.batch_head[npdt], C[first:last])
 
     @property
     def candidates(self) -> int:
@@ -527,13 +548,33 @@ _workers = None
 
 def _in_parts(n: int, kernel, *args, rest=()) -> None:
     """``kernel(*args, first, last, *rest)`` over ``[0, n)``: one call, or for a large batch
-    disjoint ranges on ``torch.get_num_threads()`` threads (the kernels release the GIL)."""
-    parts = _split(n, torch.get_num_threads()) if n >= 2 * MIN_PER_THREAD else [(0, n)]
+    disjoint ranges on ``torch.get_num_threads()`` of :func:`_pool`'s threads (the kernels
+    release the GIL; torch runs each part's operations on the thread alone)."""
+    threads = torch.get_num_threads()
+    parts = _split(n, threads) if n >= 2 * MIN_PER_THREAD else [(0, n)]
     if len(parts) == 1:
         kernel(*args, 0, n, *rest)
         return
-    for f in [_pool().submit(kernel, *args, a, b, *rest) for a, b in parts]:
+    for f in [_pool().submit(_on_one_thread, kernel, *args, a, b, *rest) for a, b in parts]:
         f.result()
+    if _reset[0]:  # a worker's first torch.set_num_threads(1) also set torch's default: undone
+        _reset[0] = False
+        torch.set_num_threads(threads)
+
+
+_worker = threading.local()
+_reset = [False]
+
+
+def _on_one_thread(kernel, *args):
+    """``kernel(*args)`` on a :func:`_pool` thread whose torch operations run on it alone: two
+    parts of a batch side by side, neither with a team of OpenMP threads (whose spinning
+    workers would take the cores the other part runs on)."""
+    if not getattr(_worker, "single", False):
+        torch.set_num_threads(1)  # this thread's OpenMP and MKL settings
+        _worker.single = True
+        _reset[0] = True
+    return kernel(*args)
 
 
 def _split(n: int, threads: int) -> list[tuple[int, int]]:

@@ -51,9 +51,10 @@ class NetworkSampler(Sampler):
 
     def _sample_fast(self, targets, refine):
         """The fast path (:mod:`robkinet.methods.lean`) where it applies: one CPU target
-        entirely in numpy and the kernels; a batch validated by the torch path (the same
-        errors), its features and the network's body in torch, the head, the ranking, the
-        refinement and the checks in the kernels;
+        entirely in numpy and the kernels; a batch validated by a kernel where it plainly
+        passes, else by the torch path (the same errors), its features and the network's body
+        in torch, the head, the ranking, the refinement and the checks in the kernels (split
+        over torch's thread count, each part on one thread);
         with a collision model, through :mod:`~robkinet.methods.collision_route`."""
         plan = self._plan()
         if plan is None:
@@ -65,7 +66,8 @@ class NetworkSampler(Sampler):
             one = route.sample(targets, refine)
             if one is not None:
                 return one
-        targets = self._targets(targets)
+        if not plan.plainly_valid(targets):
+            targets = self._targets(targets)  # the documented errors, or the converted batch
         if not targets.is_cpu or len(targets) == 0:
             return None
         with torch.no_grad():
