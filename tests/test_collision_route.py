@@ -88,3 +88,42 @@ def test_without_refinement_ok_includes_the_collision_check(shelf, targets):
         q2, ok2 = shelf.sample(targets, refine=False)
     assert torch.equal(ok, ok2)
     assert torch.equal(shelf.scenario.check(q, targets).ok, ok)
+
+
+def test_the_collision_aware_stage_is_one_call_keeping_each_targets_first_passing_head(
+        shelf, monkeypatch):
+    """Held-out targets that every head and restart answers colliding: the route refines every
+    head that reached the pose, of every such target, in one collision-aware call, and each
+    target keeps its best-ranked head that passes — what refining its heads one at a time,
+    best first, gives."""
+    from robkinet import refine as refinement
+
+    T = shelf.scenario.sample_targets(1000, seed=HELD_OUT_SEED, dtype=torch.float64)
+    seen, sizes = [], []
+    first, clear = refinement.refine_clear_first, refinement.refine_clear
+
+    def spy_first(*args):
+        seen.append((args, first(*args)))
+        return seen[-1][1]
+
+    def spy_clear(scenario, configs, targets, **options):
+        sizes.append(len(configs))
+        return clear(scenario, configs, targets, **options)
+
+    monkeypatch.setattr(refinement, "refine_clear_first", spy_first)
+    monkeypatch.setattr(refinement, "refine_clear", spy_clear)
+    _, ok = shelf.sample(T, refine=True)
+    assert len(seen) == 1 and len(sizes) == 1  # one call for every target that gets there
+    (_, starts, targets, retry), (rows, got) = seen[0]
+    assert len(targets) >= 3 and sizes[0] == int(retry.sum()) > len(targets)
+    expected = {}  # target -> (head, answer): its first head that passes alone
+    for i, j in retry.nonzero().tolist():
+        if i not in expected:
+            q, passed = clear(shelf.scenario, starts[i, j][None], targets[i][None])
+            if bool(passed[0]):
+                expected[i] = (j, q[0])
+    assert rows.tolist() == sorted(expected) and len(expected) >= 2
+    assert any(j > 0 for j, _ in expected.values())  # a later head's answer was kept
+    for i, q in zip(rows.tolist(), got, strict=True):
+        assert float((q - expected[i][1]).abs().max()) <= 1e-9
+    assert bool(ok.all())

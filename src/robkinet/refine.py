@@ -39,9 +39,9 @@ from .errors import InvalidInputError
 from .kinematics.transforms import left_jacobian_inv_so3, log_so3
 from .validation import check_count, check_poses, check_trailing
 
-__all__ = ["refine", "refine_answers", "refine_clear", "reached", "pose_residual", "log_so3",
-           "residual_jacobian", "clearance_residual", "collision_aware", "CLEARANCE",
-           "CLEARANCE_ITERATIONS"]
+__all__ = ["refine", "refine_answers", "refine_clear", "refine_clear_first", "reached",
+           "pose_residual", "log_so3", "residual_jacobian", "clearance_residual", "collision_aware",
+           "CLEARANCE", "CLEARANCE_ITERATIONS"]
 
 TWO_PI = 2 * math.pi
 #: the clearance (m) the collision-aware refinement keeps between every pair the scenario's exact
@@ -205,7 +205,9 @@ def _lm(space, q, T, iterations, damping, position_tol, rotation_tol, clearance=
     """LM on the pairs not yet within tolerance (the active set shrinks as pairs converge):
     per iteration one FK of the trial step, and one Jacobian where the step was accepted.
     With a ``clearance``, the residual's last row is the collision residual and a pair is done
-    only once it is 0."""
+    only once it is 0; the trial step's residual then comes with its Jacobian, one
+    evaluation an iteration instead of two (most steps are accepted, and the distance queries
+    are the same with the gradient; the same values to rounding)."""
     rot = space.rotation
     q = q.clone()
     eye = torch.eye(q.shape[-1], dtype=q.dtype, device=q.device)
@@ -229,12 +231,18 @@ def _lm(space, q, T, iterations, damping, position_tol, rotation_tol, clearance=
         if bool(blocked.any()):
             step = torch.where(blocked, 0.0, _step(Ja * (~blocked)[:, None, :], ra, la, eye))
         q_new = space.project(qa + step)
-        r_new = _residual(space, q_new, T[act], clearance)
+        last = it == iterations - 1  # the last step needs no Jacobian
+        if clearance is not None and not last:
+            r_new, J_new = _residual_jacobian(space, q_new, T[act], clearance)
+        else:
+            r_new, J_new = _residual(space, q_new, T[act], clearance), None
         accept = (r_new * r_new).sum(-1) < (ra * ra).sum(-1)
         lam[act] = torch.where(accept, (la / 10).clamp_min(1e-12), (la * 10).clamp_max(1e6))
         idx = act[accept]
         q[idx], r[idx] = q_new[accept], r_new[accept]
-        if it < iterations - 1 and idx.numel():  # the last step needs no Jacobian
+        if J_new is not None:
+            J[idx] = J_new[accept]
+        elif not last and idx.numel():
             J[idx] = _residual_jacobian(space, q[idx], T[idx], clearance)[1]
     return q
 
@@ -280,6 +288,30 @@ def refine_clear(scenario, configs: torch.Tensor, targets: torch.Tensor, **optio
     options["iterations"] = CLEARANCE_ITERATIONS
     second = refine(scenario, configs, targets, clearance=CLEARANCE, **options)
     return second, scenario.check(second, targets).ok
+
+
+def refine_clear_first(scenario, starts: torch.Tensor, targets: torch.Tensor, retry: torch.Tensor
+                       ) -> tuple[torch.Tensor, torch.Tensor]:
+    """The collision-aware stage of ``sample(refine=True)`` for ``n`` targets at once:
+    ``starts (n, k, out_dim)`` are each target's ``k`` candidates, best-ranked first (its
+    heads' pose-only refinements), ``targets (n, 4, 4)`` the targets, and ``retry (n, k)``
+    bool the candidates to refine again (those that reach the pose within the limits and
+    collide). One :func:`refine_clear` call over every such candidate of every target (its
+    pairs are independent: converged pairs are frozen, the damping is per pair and a row's
+    distances do not depend on the other rows, so a pair's answer is what it would be alone, to
+    the last bits of torch's vectorised elementwise functions), then each target keeps its
+    first in rank order that passes: what refining its candidates one at a time, best first,
+    until one passes gives, in one call's per-iteration cost instead of one per rank.
+    Returns ``(rows (r,), configs (r, out_dim))``: the targets that got a passing answer
+    (ascending) and that answer."""
+    i, j = retry.nonzero(as_tuple=True)  # target-major: each target's heads in rank order
+    if i.numel() == 0:
+        return i, starts.new_empty((0, starts.shape[-1]))
+    second, passed = refine_clear(scenario, starts[i, j], targets[i])
+    i, second = i[passed], second[passed]
+    first = torch.ones_like(i, dtype=torch.bool)
+    first[1:] = i[1:] != i[:-1]
+    return i[first], second[first]
 
 
 def reached(scenario, configs: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:

@@ -168,8 +168,9 @@ class Sampler(ABC):
         passes; a target that still fails then gets up to :data:`RESTART_ROUNDS` rounds of
         :data:`RESTARTS` refinements from random starts; and, with an exact collision checker
         that gives distances, a target that every restart missed has the refinements of its
-        heads that reached the pose (and collide) refined again, collision-aware, best head
-        first (:func:`robkinet.refine.refine_clear`, the costliest step: last). The heads are
+        heads that reached the pose (and collide) refined again, collision-aware, all in one
+        call, and keeps the best-ranked head's that passes
+        (:func:`robkinet.refine.refine_clear_first`, the costliest step: last). The heads are
         ranked by the check without its collision part (each answer kept is checked whole), and
         every refinement but the collision-aware one is the pose alone.
 
@@ -290,33 +291,40 @@ class Sampler(ABC):
 
     def _refine_clear(self, targets, configs, ok) -> None:
         """In place, with an exact collision checker that gives distances: for targets whose
-        answer still fails, each head in rank order whose refinement reaches the pose within the
-        limits (and so collides) is refined again from there, collision-aware
-        (:func:`robkinet.refine.refine_clear`), until one passes."""
+        answer still fails, every head's refinement (pose alone) that reaches the pose within
+        the limits (and so collides) is refined again from there, collision-aware, all of them
+        in one call (:func:`robkinet.refine.refine_clear_first`), and each target keeps its first
+        in rank order that passes."""
         if not refinement.collision_aware(self.scenario):
             return
-
-        def attempt(cand, T):
-            start = refinement.refine(self.scenario, cand, T)
-            reach = refinement.reached(self.scenario, start, T)
-            passed = torch.zeros_like(reach)
-            if bool(reach.any()):
-                start[reach], passed[reach] = refinement.refine_clear(self.scenario, start[reach],
-                                                                      T[reach])
-            return start, passed
-
-        self._try_heads(targets, configs, ok, 0, attempt)
-
-    def _try_heads(self, targets, configs, ok, first: int, attempt) -> None:
-        """In place: for targets whose answer fails, ``attempt(answers (m, out_dim), targets (m,
-        4, 4)) -> (configs, passed)`` on their heads in rank order (ranked by the check without
-        collisions) from the ``first``-ranked on, keeping each target's first that passes."""
         todo = (~ok).nonzero().flatten()
         if todo.numel() == 0:
             return
-        cand = self.propose_many(targets[todo], self.heads)
-        order, _ = self.rank(cand, targets[todo], collisions=False)
-        cand = cand.gather(1, order[..., None].expand_as(cand))
+        cand = self._ranked_heads(targets[todo])
+        m, k, d = cand.shape
+        T = targets[todo].repeat_interleave(k, dim=0)  # head j of target i at row i * k + j
+        start = refinement.refine(self.scenario, cand.reshape(m * k, d), T)
+        reach = refinement.reached(self.scenario, start, T).view(m, k)
+        rows, q = refinement.refine_clear_first(self.scenario, start.view(m, k, d), targets[todo],
+                                                reach)
+        configs[todo[rows]] = q
+        ok[todo[rows]] = True
+
+    def _ranked_heads(self, targets) -> torch.Tensor:
+        """Every head's answer to ``targets (m, 4, 4)``, ranked best first by the check without
+        collisions: ``(m, heads, out_dim)``."""
+        cand = self.propose_many(targets, self.heads)
+        order, _ = self.rank(cand, targets, collisions=False)
+        return cand.gather(1, order[..., None].expand_as(cand))
+
+    def _try_heads(self, targets, configs, ok, first: int, attempt) -> None:
+        """In place: for targets whose answer fails, ``attempt(answers (m, out_dim), targets (m,
+        4, 4)) -> (configs, passed)`` on their heads in rank order (:meth:`_ranked_heads`) from
+        the ``first``-ranked on, keeping each target's first that passes."""
+        todo = (~ok).nonzero().flatten()
+        if todo.numel() == 0:
+            return
+        cand = self._ranked_heads(targets[todo])
         left = torch.ones(len(todo), dtype=torch.bool, device=ok.device)
         for j in range(first, cand.shape[1]):
             idx = left.nonzero().flatten()

@@ -13,9 +13,9 @@ resumes the kernels after it. In the order of :meth:`Sampler.sample
 2. the other heads, refined, best first;
 3. the random restarts, refined;
 4. for a target every candidate missed: the refinements of its heads that reached the pose
-   (and collide), best first, refined again collision-aware until one passes
-   (:func:`robkinet.refine.refine_clear`, in torch: it needs coal's distances and their
-   gradients).
+   (and collide) refined again collision-aware, every such head of every such target in one
+   call, the best-ranked head's that passes kept (:func:`robkinet.refine.refine_clear_first`,
+   in torch: it needs coal's distances and their gradients).
 
 The answers and ``ok`` are the ordinary path's (``tests/test_collision_route.py``), except
 for a target nothing answers: its answer is the best head's refinement, or (where that misses
@@ -118,26 +118,27 @@ class CollisionRoute:
 
     def _clear(self, C, T, npdt, Q, ok) -> None:
         """In place: for each target not ``ok``, the refinements of its heads that reach the pose
-        (and collide), best first, refined again collision-aware until one passes
-        (``Sampler._refine_clear``)."""
-        dt = torch.float32 if npdt is np.float32 else torch.float64
+        (and collide) refined again collision-aware, all in one call, the best-ranked head's
+        that passes kept (:func:`robkinet.refine.refine_clear_first`, as
+        ``Sampler._refine_clear``)."""
         rows = np.nonzero(~ok)[0]
-        for j in range(self.plan.heads):
-            if not len(rows):
-                return
-            q, reach, _ = self.plan.answer(C[rows], T[rows], npdt, True, self._span(len(rows), j, j + 1))
-            if j == 0:  # the head as proposed, where the kernel kept it, is no refinement
-                B, _, _ = self.plan.answer(C[rows], T[rows], npdt, True, self._span(len(rows), 0, 0))
-                reach &= ~(q == B).all(1)
-            sel = np.nonzero(reach)[0]
-            if not len(sel):
-                continue
-            second, passed = refinement.refine_clear(self.scenario, torch.from_numpy(q[sel]).to(dt),
-                                                     torch.from_numpy(T[rows[sel]]))
-            passed = passed.numpy()
-            done = rows[sel[passed]]
-            Q[done], ok[done] = second[torch.from_numpy(passed)].double().numpy(), True
-            rows = np.setdiff1d(rows, done, assume_unique=True)
+        if not len(rows):
+            return
+        m, k = len(rows), self.plan.heads
+        every = np.repeat(rows, k)  # head j of target rows[i] at row i * k + j
+        span = np.empty((m * k, 2), dtype=np.int64)
+        span[:, 0] = np.tile(np.arange(k), m)
+        span[:, 1] = span[:, 0] + 1
+        q, reach, _ = self.plan.answer(C[every], T[every], npdt, True, span)
+        # the best head as proposed, where the kernel kept it, is no refinement
+        B, _, _ = self.plan.answer(C[rows], T[rows], npdt, True, self._span(m, 0, 0))
+        reach[::k] &= ~(q[::k] == B).all(1)
+        dt = torch.float32 if npdt is np.float32 else torch.float64
+        got, second = refinement.refine_clear_first(
+            self.scenario, torch.from_numpy(q.reshape(m, k, -1)).to(dt), torch.from_numpy(T[rows]),
+            torch.from_numpy(reach.reshape(m, k)))
+        done = rows[got.numpy()]
+        Q[done], ok[done] = second.double().numpy(), True
 
     def _first_free(self, C, T, npdt, Q, ok, begin: int, end: int) -> None:
         """In place: each target not ``ok`` gets its first candidate of ``[begin, end)`` that
