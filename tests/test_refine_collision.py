@@ -67,6 +67,22 @@ def test_clearance_gradient_matches_finite_differences_in_float64(scn):
     assert float((g - fd).abs().max()) < 1e-6
 
 
+def test_a_rows_clearance_does_not_depend_on_what_came_before(scn):
+    """Every distance query starts from coal's default guess, not from the pair's previous
+    query (Pinocchio's cached guess): a row's cost and gradient are the same bits alone, in a
+    batch, and in a batch in another order, so the collision-aware LM's answer to a pair does
+    not depend on the rest of its batch."""
+    q = _near_obstacles_and_itself(scn)
+    c, g = scn.collision.clearance(q, CLEARANCE)
+    assert bool((c > 0).sum() >= 10)
+    back = torch.arange(len(q) - 1, -1, -1)
+    c_back, g_back = scn.collision.clearance(q[back], CLEARANCE)
+    assert torch.equal(c_back, c[back]) and torch.equal(g_back, g[back])
+    for i in range(len(q)):
+        c_i, g_i = scn.collision.clearance(q[i : i + 1], CLEARANCE)
+        assert torch.equal(c_i[0], c[i]) and torch.equal(g_i[0], g[i])
+
+
 def test_clearance_rejects_a_bad_margin(scn):
     q = torch.zeros(1, 7, dtype=torch.float64)
     for bad in (float("nan"), float("inf"), "1", True):

@@ -31,6 +31,7 @@ the Panda's fingers: closed).
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,8 +48,10 @@ __all__ = ["CollisionChecker", "CollisionResult", "LinkGeometry", "default_srdf"
            "coal_module", "GJK_TOLERANCE"]
 
 #: coal's GJK and EPA tolerance (m) for every pair. Its default, 1e-6, leaves distances that
-#: depend on the call history at that level (each call warm-starts from the previous one's
-#: support points); at 1e-9 they agree to ~1e-12 m whatever came before, for no measurable cost
+#: depend on the call history at that level where each call warm-starts from the previous one's
+#: support points (Pinocchio's cached guess, which the checker's distance queries no longer
+#: use: :class:`CollisionChecker`); at 1e-9 they agree to ~1e-12 m whatever came before, for
+#: no measurable cost
 GJK_TOLERANCE = 1e-9
 
 
@@ -245,6 +248,16 @@ class CollisionChecker:
         self.geometry_data = geom.createData()
         for request in [*self.geometry_data.collisionRequests, *self.geometry_data.distanceRequests]:
             request.gjk_tolerance = request.epa_tolerance = GJK_TOLERANCE
+        # Pinocchio's distance requests start each GJK from the pair's previous call's guess,
+        # which leaves a distance (and so the collision-aware refinement) depending at ~1e-17 m
+        # on what was computed before; from coal's default guess a row's distances are the same
+        # bits whatever came before, for no measurable cost (``enable_cached_gjk_guess`` is
+        # deprecated in coal 3, but Pinocchio 4 sets it, and it overrides ``gjk_initial_guess``)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            for request in self.geometry_data.distanceRequests:
+                if getattr(request, "enable_cached_gjk_guess", False):
+                    request.enable_cached_gjk_guess = False
 
     @classmethod
     def for_robot(cls, robot: UrdfChain, scene: Scene | None = None, **kwargs) -> CollisionChecker:
@@ -528,8 +541,11 @@ class CollisionChecker:
         """The broad phase's constants (made once): each geometry's bounding sphere (centre in
         its joint's frame, homogeneous; radius: coal's local AABB's), and per pair the indices
         and radii it needs — a pair whose second body is fixed in the world (an obstacle) is
-        bounded by that body's world AABB instead (``box:*``), any other by both spheres
-        (``spheres:*``); ``order`` puts the pairs back in the checker's order."""
+        bounded by that body's world AABB instead (``box:*``; its corners ``box:lo``, ``box:hi``
+        coordinate first, ``(3, 1, pairs)``), any other by both spheres (``spheres:*``);
+        ``order`` puts the pairs back in the checker's order; and, for the clearance's
+        gradient, each pair's two joints (``pair:joints``, 0: fixed in the world) and each
+        joint's support (``support``: the velocity columns that move it)."""
         if self._bounding is None:
             objs = self.geometry_model.geometryObjects
             centre, radius, lo, hi = [], [], [], []
@@ -551,9 +567,19 @@ class CollisionChecker:
             fixed = joint[pairs[:, 1]] == 0
             a_box, o_box = pairs[fixed, 0], pairs[fixed, 1]
             a_sph, o_sph = pairs[~fixed, 0], pairs[~fixed, 1]
+            # per joint, the velocity columns that move it (its support's): a point fixed on
+            # its body moves with exactly those
+            support = np.zeros((self.model.njoints, self.model.nv), dtype=bool)
+            for j in range(1, self.model.njoints):
+                for k in self.model.supports[j]:
+                    if k > 0:
+                        jm = self.model.joints[k]
+                        support[j, jm.idx_v:jm.idx_v + jm.nv] = True
             self._bounding = {
                 "centre": np.array(centre).reshape(-1, 4), "joint": joint,
-                "box:a": a_box, "box:lo": lo[o_box], "box:hi": hi[o_box], "box:r": radius[a_box],
+                "pair:joints": joint[pairs], "support": support,
+                "box:a": a_box, "box:lo": np.ascontiguousarray(lo[o_box].T[:, None]),
+                "box:hi": np.ascontiguousarray(hi[o_box].T[:, None]), "box:r": radius[a_box],
                 "spheres:a": a_sph, "spheres:o": o_sph, "spheres:r": radius[a_sph] + radius[o_sph],
                 "order": np.argsort(np.concatenate([np.nonzero(fixed)[0], np.nonzero(~fixed)[0]]))}
         return self._bounding
@@ -565,17 +591,22 @@ class CollisionChecker:
         grows when a set shrinks (a penetration depth too), so the bound holds whether the pair
         is apart or not. One forward kinematics a row, then every row at once."""
         pin, b = _pin(), self._bounds()
-        M = np.empty((len(Q), self.model.njoints, 4, 4))
+        model, data, nj = self.model, self.data, self.model.njoints
+        oMi = data.oMi  # bound once: each ``data.oMi`` is a new view, and iterating it is slow
+        M = np.empty((len(Q), nj, 4, 4))
         for r, row in enumerate(Q):
-            pin.forwardKinematics(self.model, self.data, row)
-            M[r] = [m.homogeneous for m in self.data.oMi]
-        c = np.einsum("ngij,gj->ngi", M[:, b["joint"], :3], b["centre"])  # sphere centres, world
-        ca = c[:, b["box:a"]]
-        out = np.maximum(b["box:lo"] - ca, ca - b["box:hi"])  # the box's SDF at the centre
-        box = (np.sqrt((np.maximum(out, 0.0) ** 2).sum(-1)) + np.minimum(out.max(-1), 0.0)
+            pin.forwardKinematics(model, data, row)
+            M[r] = [oMi[j].homogeneous for j in range(nj)]
+        # the sphere centres in the world, coordinate first (3, n, geometries): the steps below
+        # then run on contiguous (n, pairs) planes
+        c = np.einsum("ngij,gj->ing", M[:, b["joint"], :3], b["centre"])
+        ca = c[:, :, b["box:a"]]
+        x, y, z = np.maximum(b["box:lo"] - ca, ca - b["box:hi"])  # the box's SDF at the centre
+        px, py, pz = np.maximum(x, 0.0), np.maximum(y, 0.0), np.maximum(z, 0.0)
+        box = (np.sqrt(px * px + py * py + pz * pz) + np.minimum(np.maximum(np.maximum(x, y), z), 0.0)
                - b["box:r"])
-        d = c[:, b["spheres:a"]] - c[:, b["spheres:o"]]
-        spheres = np.sqrt((d * d).sum(-1)) - b["spheres:r"]
+        x, y, z = c[:, :, b["spheres:a"]] - c[:, :, b["spheres:o"]]
+        spheres = np.sqrt(x * x + y * y + z * z) - b["spheres:r"]
         return np.concatenate([box, spheres], 1)[:, b["order"]]
 
     def _closest_pair(self, bound: np.ndarray) -> tuple[float, int]:
@@ -605,7 +636,7 @@ class CollisionChecker:
         The gradient is analytic: coal's witness points ``p₁, p₂`` (on the pair's first and
         second body, ``p₂ − p₁ = d n`` with its unit normal ``n``) move with their bodies, so
         ``∂d/∂q = nᵀ (J(p₂) − J(p₁))`` with ``J(p)`` the linear Jacobian of a point fixed on its
-        body (Pinocchio's joint Jacobians, world-aligned; 0 for an obstacle). ``d`` is piecewise
+        body (from Pinocchio's joint Jacobians; 0 for an obstacle). ``d`` is piecewise
         smooth (its witness features change at edges and faces), so the gradient is that of the
         smooth piece ``q`` is on.
         """
@@ -614,40 +645,50 @@ class CollisionChecker:
             raise InvalidInputError(f"margin: expected a finite number (m), got {margin!r}")
         Q = self.full_configuration(q)
         model, data, geom, gdata = self.model, self.data, self.geometry_model, self.geometry_data
-        joint_of = self._bounds()["joint"]
+        b = self._bounds()
         cost, grad = np.zeros(len(Q)), np.zeros((len(Q), self.dof))
-        frame = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-        bound = self._lower_bounds(Q)
+        maybe = self._lower_bounds(Q) < margin
+        # the near pairs' witness points and normals, row after row, for the gradient below
+        slots, pairs, normals, first, second, jacobians, rows = [], [], [], [], [], [], []
         for r, row in enumerate(Q):
             if gradient:
                 pin.computeJointJacobians(model, data, row)  # and the forward kinematics
             else:
                 pin.forwardKinematics(model, data, row)
             pin.updateGeometryPlacements(model, data, geom, gdata)
-            near = [(p, res) for p in np.nonzero(bound[r] < margin)[0]
-                    if (res := pin.computeDistance(geom, gdata, int(p))).min_distance < margin]
-            cost[r] = sum(margin - res.min_distance for _, res in near)
-            if not near or not gradient:
-                continue
-            g, jacobians = np.zeros(model.nv), {}
-            for p, res in near:
-                pair = geom.collisionPairs[int(p)]
-                n = np.asarray(res.normal)
-                for body, point, sign in ((pair.first, res.getNearestPoint1(), 1.0),
-                                          (pair.second, res.getNearestPoint2(), -1.0)):
-                    j = int(joint_of[body])
-                    if j == 0:  # fixed in the world: an obstacle
-                        continue
-                    if j not in jacobians:
-                        jacobians[j] = pin.getJointJacobian(model, data, j, frame)
-                    J = jacobians[j]
-                    lx, ly, lz = np.asarray(point) - data.oMi[j].translation
-                    # the cost's gradient is −∂d/∂q: +nᵀ J(p₁) − nᵀ J(p₂), with
-                    # nᵀ J(p) = nᵀ J_v + (lever × n)ᵀ J_ω (the cross product written out: np.cross
-                    # costs ~15 us a call on 3-vectors)
-                    turn = np.array([ly * n[2] - lz * n[1], lz * n[0] - lx * n[2], lx * n[1] - ly * n[0]])
-                    g += sign * (n @ J[:3] + turn @ J[3:])
-            grad[r] = g[self._velocity_columns]
+            total, slot, near = 0.0, len(jacobians), False
+            for p in np.flatnonzero(maybe[r]).tolist():
+                res = pin.computeDistance(geom, gdata, p)
+                d = res.min_distance
+                if d < margin:
+                    total += margin - d
+                    near = True
+                    if gradient:  # copies: the pair's next query overwrites res.normal
+                        slots.append(slot)
+                        pairs.append(p)
+                        normals.append(res.normal.copy())
+                        first.append(res.getNearestPoint1())
+                        second.append(res.getNearestPoint2())
+            cost[r] = total
+            if near and gradient:
+                jacobians.append(data.J.copy())
+                rows.append(r)
+        if rows:
+            # a point p fixed on its joint's body moves at v₀ + ω × p, with (v₀, ω) = J q̇ the
+            # body's spatial velocity at the world's origin (data.J, computeJointJacobians',
+            # over the columns that move that joint; none for an obstacle's, 0), so
+            # nᵀ J(p) = [n, p × n]ᵀ J; the cost's gradient is that at p₁ less that at p₂, with
+            # every near pair of every row at once (first bodies, then second bodies)
+            n = np.array(normals)
+            nx, ny, nz = np.concatenate([n, -n]).T
+            px, py, pz = np.array(first + second).T
+            w = np.stack([nx, ny, nz, py * nz - pz * ny, pz * nx - px * nz, px * ny - py * nx], 1)
+            slot = np.array(slots * 2)
+            joints = b["pair:joints"][pairs].T.reshape(-1)
+            each = np.einsum("ks,ksv->kv", w, np.array(jacobians)[slot]) * b["support"][joints]
+            g = np.zeros((len(rows), model.nv))
+            np.add.at(g, slot, each)
+            grad[rows] = g[:, self._velocity_columns]
         return torch.from_numpy(cost), torch.from_numpy(grad) if gradient else None
 
     def __repr__(self) -> str:
