@@ -29,7 +29,8 @@ class NetworkSampler(Sampler):
     #: the hooks the fast path computes itself: an instance or subclass overriding any of them
     #: (a test's monkeypatch too) takes the ordinary path
     _LEAN_HOOKS = ("propose_many", "propose_checked", "propose", "rank", "_refine_other_heads",
-                   "_refine_clear", "_try_heads", "_refine_from_restarts", "_targets")
+                   "_refine_clear", "_try_heads", "_ranked_heads", "_refine_from_restarts",
+                   "_targets")
 
     def _build(self):
         self._lean_plan = None
