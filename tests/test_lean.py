@@ -188,7 +188,7 @@ def test_the_compiled_head_gives_the_numpy_heads_bytes(bound, angular, samplers)
 @pytest.mark.parametrize("bound, angular", [("sin", True), ("tanh", False), ("clamp", True)])
 def test_a_batchs_compiled_head_is_the_torch_heads_to_an_ulp(bound, angular, samplers):
     """Plan.propose_batch (the body in torch, the head and the clamp into the limits in
-    kernels.heads_batch, split over two threads) gives what NetworkSampler.propose_many gives,
+    kernels.heads_batch, split over two threads) gives what the torch path's propose_many gives,
     within two float32 ulps (torch's float32 atan2 and sin are not libm's), outputs pushed onto
     the head's bounds and the limits included, in both dtypes; inside the limits; the same bytes
     on 1 and 2 threads."""
@@ -209,7 +209,8 @@ def test_a_batchs_compiled_head_is_the_torch_heads_to_an_ulp(bound, angular, sam
         for dtype in (torch.float32, torch.float64):
             T = s.scenario.sample_targets(4 * lean.MIN_PER_THREAD + 3, seed=4, dtype=dtype)
             with torch.no_grad():
-                want = s.propose_many(T, s.heads)
+                with lean.disabled():  # the torch head
+                    want = s.propose_many(T, s.heads)
                 torch.set_num_threads(2)
                 try:
                     got = plan.propose_batch(T)

@@ -96,6 +96,12 @@ class NetworkSampler(Sampler):
             raise InvalidInputError(f"{self.name}: n={n} answers asked of a network with "
                                     f"{self.net.heads} head(s); train with --heads >= {n}")
         self.net.eval()
+        # CPU answers without gradients: the fast path's proposal (the head in its kernel), so
+        # that every route proposes alike (sample's answer is sample_many's first, bit for bit)
+        plan = (self._plan() if targets.is_cpu and len(targets) and not torch.is_grad_enabled()
+                and targets.dtype in (torch.float32, torch.float64) else None)
+        if plan is not None:
+            return plan.propose_batch(targets)
         work = next(self.net.parameters()).dtype
         # validated input: the features' own check_poses would repeat sample()'s
         out = self.net(self.scenario.features_unchecked(targets).to(work))
