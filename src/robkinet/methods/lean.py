@@ -14,11 +14,12 @@ describe themselves to the compiled kernels (:meth:`~robkinet.scenarios.Scenario
   rest of the head and the clamp into the limits in one kernel call
   (:func:`~robkinet.kinematics.kernels.head_answers`: numpy's float32 operations, the same
   bytes); then the kernels;
-* **a batch**: validated by the torch path itself, its features and the MLP in torch (whose
-  GEMMs use torch's threads), then the head and the clamp into the limits
+* **a batch**: validated by a kernel where it plainly passes (:meth:`Plan.plainly_valid`),
+  else by the torch path itself (its errors); the batch cut in ``torch.get_num_threads()``
+  parts, each part's features and MLP in torch, then the head and the clamp into the limits
   (:meth:`Plan.propose_batch`) and everything below (:meth:`Plan.answer_batch`) per target in
-  GIL-free kernels, the batch split over ``torch.get_num_threads()`` threads (torch's
-  elementwise head ran slower on two threads than on one);
+  GIL-free kernels, on a pool thread whose torch operations run on it alone (no OpenMP team
+  whose spinning workers would take the cores the other parts need);
 * in the kernels (:mod:`robkinet.kinematics.kernels`): the exact check of every head in
   float64, the ranking, the refinement (Levenberg–Marquardt from the best head, then the other
   heads best first, then the seeded random restarts) and its re-check.
