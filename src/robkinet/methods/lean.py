@@ -6,15 +6,15 @@ refinement, eager torch over small per-target matrices. A sampler whose scenario
 describe themselves to the compiled kernels (:meth:`~robkinet.scenarios.Scenario.kernel_spec`,
 :meth:`~robkinet.kinematics.Chain.kernel_spec`) answers ``attempts=1`` calls on the CPU here:
 
-* **one target** (``(1, 4, 4)``, :meth:`Plan.sample`): validation once, on 16 Python floats (a
-  hair stricter than :func:`~robkinet.validation.check_poses`: whatever it refuses, and anything
-  unusual — another type, shape, dtype or device — takes the batch route, whose torch
-  validation raises the documented error); the features, the MLP (float32, from the network's
-  own weights, shared, not copied) and the bounded head's atan2 and sin / tanh in numpy, the
-  rest of the head and the clamp into the limits in one kernel call
+* **one target** (``(1, 4, 4)``, :meth:`Plan.sample`): validation once, in a kernel
+  (:meth:`Plan.plain_poses`, a hair stricter than :func:`~robkinet.validation.check_poses`:
+  whatever it refuses, and anything unusual — another type, shape, dtype or device — takes the
+  batch route, whose torch validation raises the documented error); the features, the MLP
+  (float32, from the network's own weights, shared, not copied) and the bounded head's atan2
+  and sin / tanh in numpy, the rest of the head and the clamp into the limits in one kernel call
   (:func:`~robkinet.kinematics.kernels.head_answers`: numpy's float32 operations, the same
   bytes); then the kernels;
-* **a batch**: validated by a kernel where it plainly passes (:meth:`Plan.plainly_valid`),
+* **a batch**: validated by that kernel where it plainly passes (:meth:`Plan.plain_poses`),
   else by the torch path itself (its errors); the batch cut in ``torch.get_num_threads()``
   parts, each part's features and MLP in torch, then the head and the clamp into the limits
   (:meth:`Plan.propose_batch`) and everything below (:meth:`Plan.answer_batch`) per target in
@@ -320,9 +320,12 @@ class Plan:
     def proposed(self, targets) -> tuple[np.ndarray, np.ndarray] | None:
         """One CPU target ``(1, 4, 4)`` as ``(target (4, 4), every head's answer (heads,
         out_dim))`` numpy arrays in its dtype (:meth:`propose`), or ``None`` where the fast path
-        leaves it to the ordinary one (see :func:`_target`)."""
-        a = _target(targets)
-        return None if a is None else (a, self.propose(a))
+        leaves it to the ordinary one (see :meth:`plain_poses`)."""
+        a = self.plain_poses(targets)
+        if a is None or len(a) != 1:
+            return None
+        a = np.ascontiguousarray(a[0])
+        return a, self.propose(a)
 
     def answer_batch(self, cand: torch.Tensor, targets: torch.Tensor, refine: bool = False
                      ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -338,33 +341,35 @@ class Plan:
         Q, ok, _ = self.answer(C, T, npdt, refine)
         return torch.from_numpy(Q.astype(npdt)), torch.from_numpy(ok)
 
-    def plainly_valid(self, targets) -> bool:
-        """Whether ``targets`` is a CPU batch ``(n >= 1, 4, 4)`` of float32 or float64 poses that
-        ``Sampler._targets`` surely passes unchanged
-        (:func:`~robkinet.kinematics.kernels.plainly_valid_poses`); ``False``: let it decide."""
+    def plain_poses(self, targets) -> np.ndarray | None:
+        """``targets`` as numpy ``(n, 4, 4)`` in its dtype (a view) where it is a CPU tensor of
+        ``n >= 1`` float32 or float64 poses that ``sample()``'s checks
+        (:func:`~robkinet.validation.check_poses`, the float32 range) surely pass unchanged
+        (:func:`~robkinet.kinematics.kernels.plainly_valid_poses`, a hair stricter than they
+        are); else ``None``: anything unusual — another type, shape, dtype or device, a value in
+        doubt — is left to them (their documented errors)."""
         if not (type(targets) is torch.Tensor and targets.is_cpu and targets.dim() == 3
                 and targets.shape[0] > 0 and targets.shape[1:] == (4, 4)
-                and targets.dtype in (torch.float32, torch.float64) and not targets.requires_grad):
-            return False
+                and targets.dtype in (torch.float32, torch.float64)):
+            return None
         try:
-            a = targets.numpy()
+            a = (targets.detach() if targets.requires_grad else targets).numpy()
         except (RuntimeError, TypeError):  # e.g. a tensor with its negative bit set
-            return False
-        return bool(self.k.plainly_valid_poses(a))
+            return None
+        return a if self.k.plainly_valid_poses(a) else None
 
-    def propose_batch(self, targets: torch.Tensor) -> torch.Tensor:
+    def propose_batch(self, targets: torch.Tensor) -> torch.Tensor | None:
         """``NetworkSampler.propose_many(targets, heads)`` for validated CPU ``targets (n, 4,
-        4)``: every head's answer ``(n, heads, out_dim)`` in the targets' dtype. Split like
+        4)``: every head's answer ``(n, heads, out_dim)`` in the targets' dtype, or ``None``
+        where the head has constants the kernel does not take (torch's head then). Split like
         :meth:`answer` (a large batch over ``torch.get_num_threads()`` threads, each part on
         one): the features and the network's body in torch, the head and the clamp into the
         limits in :func:`~robkinet.kinematics.kernels.heads_batch` (the torch head's values to
         rounding: its float32 ``atan2`` and ``sin`` may be an ulp apart; a part's body gives the
         bits of the whole batch's, so any thread count gives the same answers)."""
+        if self.head_consts is None:
+            return None
         npdt = np.float32 if targets.dtype == torch.float32 else np.float64
-        if self.head_consts is None:  # constants the kernel does not take: torch's head
-            raw = self.net.body(self.scenario.features_unchecked(targets).to(torch.float32))
-            out = self.net.head(raw.unflatten(-1, (self.heads, self.raw_dim)))
-            return self.scenario.inside_limits(out.to(targets.dtype))
         C = np.empty((len(targets), self.heads, self.out_dim))
         _in_parts(len(C), self._propose_part, targets, npdt, C)
         return torch.from_numpy(C.astype(npdt, copy=False))
@@ -508,35 +513,6 @@ class Plan:
             return clamped
         through = q + (clamped - q)  # the straight-through clamp, bit for bit
         return through if self.bound == "clamp" else np.where(self.through, through, clamped)
-
-
-def _target(t) -> np.ndarray | None:
-    """The one target ``(4, 4)`` as a numpy array in its dtype, where ``sample()``'s checks and
-    :func:`~robkinet.validation.check_poses` surely pass it (a hair stricter than they are);
-    else ``None``."""
-    if type(t) is not torch.Tensor or not t.is_cpu or t.shape != (1, 4, 4):
-        return None
-    if t.dtype is not torch.float32 and t.dtype is not torch.float64:
-        return None
-    try:
-        a = (t.detach() if t.requires_grad else t).numpy()[0]
-    except (RuntimeError, TypeError):  # e.g. a tensor with its negative bit set
-        return None
-    f = a.ravel().tolist()
-    total = sum(f)
-    if total - total != 0:  # NaN or inf (or values whose sum overflows)
-        return None
-    if not (abs(f[12]) <= 0.9e-6 and abs(f[13]) <= 0.9e-6 and abs(f[14]) <= 0.9e-6
-            and abs(f[15] - 1.0) <= 1.0e-5):
-        return None
-    r00, r01, r02, x, r10, r11, r12, y, r20, r21, r22, z = f[:12]
-    if max(abs(r00 * r00 + r10 * r10 + r20 * r20 - 1.0), abs(r01 * r01 + r11 * r11 + r21 * r21 - 1.0),
-           abs(r02 * r02 + r12 * r12 + r22 * r22 - 1.0), abs(r00 * r01 + r10 * r11 + r20 * r21),
-           abs(r00 * r02 + r10 * r12 + r20 * r22), abs(r01 * r02 + r11 * r12 + r21 * r22)) > 0.99e-4:
-        return None
-    if max(abs(x), abs(y), abs(z)) >= 3e38:  # beyond float32, which the network works in
-        return None
-    return np.ascontiguousarray(a)
 
 
 _NO_DH = np.zeros((4, 6))

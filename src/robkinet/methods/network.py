@@ -67,12 +67,12 @@ class NetworkSampler(Sampler):
             one = route.sample(targets, refine)
             if one is not None:
                 return one
-        if not plan.plainly_valid(targets):
+        if plan.plain_poses(targets) is None:
             targets = self._targets(targets)  # the documented errors, or the converted batch
         if not targets.is_cpu or len(targets) == 0:
             return None
         with torch.no_grad():
-            return route.answer_batch(plan.propose_batch(targets), targets, refine)
+            return route.answer_batch(self.propose_many(targets, self.heads), targets, refine)
 
     def _plan(self):
         """This sampler's fast-path plan, or ``None`` where the fast path does not apply (it is
@@ -100,8 +100,9 @@ class NetworkSampler(Sampler):
         # that every route proposes alike (sample's answer is sample_many's first, bit for bit)
         plan = (self._plan() if targets.is_cpu and len(targets) and not torch.is_grad_enabled()
                 and targets.dtype in (torch.float32, torch.float64) else None)
-        if plan is not None:
-            return plan.propose_batch(targets)
+        cand = plan.propose_batch(targets) if plan is not None else None
+        if cand is not None:
+            return cand
         work = next(self.net.parameters()).dtype
         # validated input: the features' own check_poses would repeat sample()'s
         out = self.net(self.scenario.features_unchecked(targets).to(work))
