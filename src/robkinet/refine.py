@@ -35,12 +35,14 @@ import math
 
 import torch
 
+from .collision import selfmotion
 from .errors import InvalidInputError
 from .kinematics.transforms import left_jacobian_inv_so3, log_so3
 from .validation import check_count, check_poses, check_trailing
 
 __all__ = ["refine", "refine_answers", "refine_clear", "refine_clear_first", "reached",
            "pose_residual", "log_so3", "residual_jacobian", "clearance_residual", "collision_aware",
+           "walks_self_motion",
            "CLEARANCE", "CLEARANCE_ITERATIONS"]
 
 TWO_PI = 2 * math.pi
@@ -96,6 +98,16 @@ def clearance_residual(scenario, q: torch.Tensor, margin: float = CLEARANCE, gra
 def collision_aware(scenario) -> bool:
     """Whether the scenario's exact collision checker gives the clearance residual."""
     return callable(getattr(scenario.collision, "clearance", None))
+
+
+def walks_self_motion(scenario) -> bool:
+    """Whether ``sample(refine=True)`` walks colliding answers along the robot's self-motion
+    (:func:`robkinet.collision.selfmotion.walk`): a scenario with an exact collision checker
+    and a sphere model of a 7-joint robot whose outputs are its joints."""
+    model = getattr(scenario, "spheres", None)
+    return (scenario.collision is not None and selfmotion.applies(model)
+            and model.robot is scenario.robot and scenario.out_dim == scenario.robot.dof
+            and scenario.rotation_tolerance is not None)
 
 
 class _FullSpace:

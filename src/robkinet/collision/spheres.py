@@ -613,6 +613,9 @@ class SphereModel:
             bound_radius.append(float(((C - b).norm(dim=1) + r).max()) + 1e-6)
         self.links = tuple(links)
         self.radii = torch.cat(radii)
+        # each sphere's frame and centre there (:meth:`kernel_arrays`)
+        self._frame_of = torch.tensor(where, dtype=torch.long)
+        self._on_frame = torch.cat(local)
         self.link_pairs = self._pairs(checker)
         names = list(self.spheres)
         pairs = [[(i, j) for i in members[names.index(a)] for j in members[names.index(b)]]
@@ -730,6 +733,31 @@ class SphereModel:
                                         dtype=like.dtype if v.is_floating_point() else v.dtype)
                                 for k, v in self._buffers.items()}
         return self._cache[key]
+
+    def kernel_arrays(self) -> tuple[np.ndarray, ...]:
+        """The model as plain arrays for compiled kernels (float64, int64, C-contiguous):
+        ``frame (S,)`` each sphere's chain frame (0: the base, ``k``: after joint ``k``, as
+        :meth:`centres` places it), ``centre (S, 3)`` its centre in that frame, ``radius (S,)``,
+        ``pair_i, pair_j (P,)`` the self-collision sphere pairs, and per obstacle ``kind (M,)``
+        (0 box, 1 sphere, 2 capsule, 3 cylinder), its pose ``R (M, 3, 3)``, ``t (M, 3)`` and
+        ``size (M, 3)`` (a box's half sizes; else the radius, then half the length along z)."""
+        M = len(self.scene)
+        kind = np.zeros(M, dtype=np.int64)
+        R, t, size = np.zeros((M, 3, 3)), np.zeros((M, 3)), np.zeros((M, 3))
+        for i, o in enumerate(self.scene):
+            T = o.matrix().to(torch.float64).numpy()
+            kind[i] = _KINDS.index(o.type)
+            R[i], t[i] = T[:3, :3], T[:3, 3]
+            if o.type == "box":
+                size[i] = 0.5 * np.asarray(o.size, dtype=np.float64)
+            else:
+                size[i, 0] = o.radius
+                if o.type in ("capsule", "cylinder"):
+                    size[i, 1] = 0.5 * o.length
+        pairs = self.self_pairs.numpy()
+        out = (self._frame_of.numpy(), self._on_frame.numpy(), self.radii.numpy(),
+               pairs[:, 0], pairs[:, 1], kind, R, t, size)
+        return tuple(np.ascontiguousarray(a) for a in out)
 
     @property
     def count(self) -> int:

@@ -8,6 +8,7 @@ from abc import ABC, abstractmethod
 import torch
 
 from .. import refine as refinement
+from ..collision import selfmotion
 from ..config import TrainConfig
 from ..errors import InvalidInputError
 from ..scenarios import Scenario
@@ -165,12 +166,18 @@ class Sampler(ABC):
         ``refine=True`` polishes every answer with a few Levenberg–Marquardt steps
         (:func:`robkinet.refine.refine`) before the check; a multi-head network's target whose
         refined answer still fails has its other heads refined in turn, best first, until one
-        passes; a target that still fails then gets up to :data:`RESTART_ROUNDS` rounds of
-        :data:`RESTARTS` refinements from random starts; and, with an exact collision checker
-        that gives distances, a target that every restart missed has the refinements of its
-        heads that reached the pose (and collide) refined again, collision-aware, all in one
-        call, and keeps the best-ranked head's that passes
-        (:func:`robkinet.refine.refine_clear_first`, the costliest step: last). The heads are
+        passes; with a sphere model of a 7-joint arm
+        (:func:`robkinet.refine.walks_self_motion`), a target that still fails has its heads'
+        refinements that reached the pose (and collide), best first, each walked along the
+        arm's self-motion (:func:`robkinet.collision.selfmotion.walk`), refined and checked,
+        until one passes (:meth:`_walk_first`); a target that still fails then gets up to
+        :data:`RESTART_ROUNDS` rounds of :data:`RESTARTS` refinements from random starts (then,
+        with the sphere model, the walks of those that reached the pose, in the restarts'
+        order); and, with an exact collision checker that gives distances, a target that
+        every restart missed has the refinements of its heads that reached the pose (and
+        collide) refined again, collision-aware, all in one call, and keeps the best-ranked
+        head's that passes (:func:`robkinet.refine.refine_clear_first`, the costliest step:
+        last). The heads are
         ranked by the check without its collision part (each answer kept is checked whole), and
         every refinement but the collision-aware one is the pose alone.
 
@@ -205,7 +212,12 @@ class Sampler(ABC):
                                                         clear=False)
                 if self.heads > 1:
                     self._refine_other_heads(targets, configs, ok)
+                walk = refinement.walks_self_motion(self.scenario)
+                if walk:
+                    self._walk_first(targets, configs, ok, self._head_refinements)
                 self._refine_from_restarts(targets, configs, ok)
+                if walk:
+                    self._walk_first(targets, configs, ok, self._restart_refinements)
                 self._refine_clear(targets, configs, ok)
         return configs, ok
 
@@ -289,6 +301,52 @@ class Sampler(ABC):
 
         self._try_heads(targets, configs, ok, 1, attempt)
 
+    def _walk_first(self, targets, configs, ok, candidates) -> None:
+        """In place, for targets whose answer still fails: ``candidates(targets (m, 4, 4)) ->
+        (q (m, k, out_dim), reach (m, k))`` (:meth:`_head_refinements` or
+        :meth:`_restart_refinements`); each target's candidates that reach the pose (and so
+        collide), in order, walked along the arm's self-motion
+        (:func:`robkinet.collision.selfmotion.walk`), then refined (pose alone; the walked point
+        kept where it reaches the pose and its refinement does not) and checked, until one
+        passes: that one is kept."""
+        todo = (~ok).nonzero().flatten()
+        if todo.numel() == 0:
+            return
+        q, reach = candidates(targets[todo])
+        scn = self.scenario
+        for j in range(q.shape[1]):
+            idx = (~ok[todo] & reach[:, j]).nonzero().flatten()
+            if idx.numel() == 0:
+                continue
+            rows, T = todo[idx], targets[todo[idx]]
+            walked = scn.inside_limits(selfmotion.walk(scn.spheres, q[idx, j], T).to(configs.dtype))
+            best = refinement.refine(scn, walked, T)
+            keep = ~refinement.reached(scn, best, T) & refinement.reached(scn, walked, T)
+            best = torch.where(keep[:, None], walked, best)
+            passed = scn.check(best, T).ok
+            configs[rows[passed]] = best[passed]
+            ok[rows[passed]] = True
+
+    def _head_refinements(self, targets) -> tuple[torch.Tensor, torch.Tensor]:
+        """Every head's refinement (pose alone) for ``targets (m, 4, 4)``, ranked best first
+        (:meth:`_ranked_heads`): ``(q (m, heads, out_dim), reach (m, heads))``, ``reach`` where
+        it reaches the pose within the limits (the check without collisions)."""
+        cand = self._ranked_heads(targets)
+        m, k, d = cand.shape
+        T = targets.repeat_interleave(k, dim=0)  # head j of target i at row i * k + j
+        q = refinement.refine(self.scenario, cand.reshape(m * k, d), T)
+        return q.view(m, k, d), refinement.reached(self.scenario, q, T).view(m, k)
+
+    def _restart_refinements(self, targets) -> tuple[torch.Tensor, torch.Tensor]:
+        """Every restart's refinement (:meth:`_refine_from_restarts`' starts, round after round)
+        for ``targets (m, 4, 4)``: ``(q (m, RESTART_ROUNDS * RESTARTS, out_dim), reach)``."""
+        like = targets.new_empty((0, self.scenario.out_dim))
+        starts = torch.cat([restart_starts(self.scenario, r, like) for r in range(RESTART_ROUNDS)])
+        m, (r, d) = len(targets), starts.shape
+        T = targets.repeat_interleave(r, dim=0)  # restart j of target i at row i * r + j
+        q = refinement.refine(self.scenario, starts.repeat(m, 1), T, iterations=RESTART_ITERATIONS)
+        return q.view(m, r, d), refinement.reached(self.scenario, q, T).view(m, r)
+
     def _refine_clear(self, targets, configs, ok) -> None:
         """In place, with an exact collision checker that gives distances: for targets whose
         answer still fails, every head's refinement (pose alone) that reaches the pose within
@@ -300,13 +358,8 @@ class Sampler(ABC):
         todo = (~ok).nonzero().flatten()
         if todo.numel() == 0:
             return
-        cand = self._ranked_heads(targets[todo])
-        m, k, d = cand.shape
-        T = targets[todo].repeat_interleave(k, dim=0)  # head j of target i at row i * k + j
-        start = refinement.refine(self.scenario, cand.reshape(m * k, d), T)
-        reach = refinement.reached(self.scenario, start, T).view(m, k)
-        rows, q = refinement.refine_clear_first(self.scenario, start.view(m, k, d), targets[todo],
-                                                reach)
+        start, reach = self._head_refinements(targets[todo])
+        rows, q = refinement.refine_clear_first(self.scenario, start, targets[todo], reach)
         configs[todo[rows]] = q
         ok[todo[rows]] = True
 

@@ -30,6 +30,7 @@ import numpy as np
 import torch
 
 from .. import refine as refinement
+from ..collision import selfmotion
 from ..scenarios import Scenario
 from . import lean
 
@@ -55,6 +56,7 @@ class CollisionRoute:
         # the outputs are the robot's configuration (else the scenario completes it in torch)
         self.whole = type(self.scenario).full_configuration is Scenario.full_configuration
         self.clear = refinement.collision_aware(self.scenario)
+        self.walk = self.whole and refinement.walks_self_motion(self.scenario)
 
     def sample(self, targets, refine: bool = False):
         """:meth:`lean.Plan.sample` with the collision check: one CPU target ``(1, 4, 4)``, or
@@ -97,8 +99,11 @@ class CollisionRoute:
         Q, reach, _ = plan.answer(C, T, npdt, refine, self._span(n, 0, 1))
         ok = reach.copy()
         ok[reach] = self.free(Q[reach], T[reach])
-        if not refine:
+        if not refine or ok.all():
             return Q, ok
+        # every candidate's refinement that reached the pose and collides, as the stages meet
+        # them (candidate k of target i at hits[i, k]): the later stages start from these
+        hits = _Hits(n, plan.candidates, C.shape[2])
         # where the best head's refinement reached the pose but collides, the head as proposed
         # is kept if it passes (as refine_answers keeps an original that passes)
         hit = np.nonzero(reach & ~ok)[0]
@@ -106,17 +111,43 @@ class CollisionRoute:
             B, _, _ = plan.answer(C[hit], T[hit], npdt, True, self._span(len(hit), 0, 0))
             refined = ~(Q[hit] == B).all(1)  # (not the head as proposed, kept by the kernel)
             hit, B = hit[refined], B[refined]
+            hits.add(hit, np.zeros(len(hit), dtype=np.int64), Q[hit])
             _, raw_ok, _ = plan.answer(C[hit], T[hit], npdt, False, self._span(len(hit), 0, 1))
             keep = np.nonzero(raw_ok)[0]
             keep = keep[self.free(B[keep], T[hit[keep]])]
             Q[hit[keep]], ok[hit[keep]] = B[keep], True
-        self._first_free(C, T, npdt, Q, ok, 1, plan.heads)
-        self._first_free(C, T, npdt, Q, ok, plan.heads, plan.candidates)
+        self._first_free(C, T, npdt, Q, ok, 1, plan.heads, hits)
+        if self.walk:
+            self._walk_first(hits, 0, plan.heads, T, npdt, Q, ok)
+        self._first_free(C, T, npdt, Q, ok, plan.heads, plan.candidates, hits)
+        if self.walk:
+            self._walk_first(hits, plan.heads, plan.candidates, T, npdt, Q, ok)
         if self.clear:
-            self._clear(C, T, npdt, Q, ok)
+            self._clear(hits, T, npdt, Q, ok)
         return Q, ok
 
-    def _clear(self, C, T, npdt, Q, ok) -> None:
+    def _walk_first(self, hits: _Hits, begin: int, end: int, T, npdt, Q, ok) -> None:
+        """In place: for each target not ``ok``, its candidates ``[begin, end)`` that reached the
+        pose and collide (``hits``), in order, each walked along the arm's self-motion
+        (:func:`robkinet.collision.selfmotion.walk`, in its kernel), refined (pose alone) and
+        checked, until one passes (``Sampler._walk_first``'s rule)."""
+        pending = hits.reach[:, begin:end] & ~ok[:, None]
+        if not pending.any():
+            return
+        dt = torch.float32 if npdt is np.float32 else torch.float64
+        for j in begin + np.nonzero(pending.any(0))[0]:
+            rows = np.nonzero(~ok & hits.reach[:, j])[0]
+            if not len(rows):
+                continue
+            Tj = T[rows]
+            w = selfmotion.walk_compiled(self.scenario.spheres, hits.q[rows, j], Tj)
+            cand = self.scenario.inside_limits(torch.from_numpy(w).to(dt)).double().numpy()
+            got, passed, _ = self.plan.answer(cand[:, None], Tj, npdt, True,
+                                              self._span(len(rows), 0, 1))
+            passed[passed] = self.free(got[passed], Tj[passed])
+            Q[rows[passed]], ok[rows[passed]] = got[passed], True
+
+    def _clear(self, hits: _Hits, T, npdt, Q, ok) -> None:
         """In place: for each target not ``ok``, the refinements of its heads that reach the pose
         (and collide) refined again collision-aware, all in one call, the best-ranked head's
         that passes kept (:func:`robkinet.refine.refine_clear_first`, as
@@ -124,25 +155,18 @@ class CollisionRoute:
         rows = np.nonzero(~ok)[0]
         if not len(rows):
             return
-        m, k = len(rows), self.plan.heads
-        every = np.repeat(rows, k)  # head j of target rows[i] at row i * k + j
-        span = np.empty((m * k, 2), dtype=np.int64)
-        span[:, 0] = np.tile(np.arange(k), m)
-        span[:, 1] = span[:, 0] + 1
-        q, reach, _ = self.plan.answer(C[every], T[every], npdt, True, span)
-        # the best head as proposed, where the kernel kept it, is no refinement
-        B, _, _ = self.plan.answer(C[rows], T[rows], npdt, True, self._span(m, 0, 0))
-        reach[::k] &= ~(q[::k] == B).all(1)
+        h = self.plan.heads
         dt = torch.float32 if npdt is np.float32 else torch.float64
         got, second = refinement.refine_clear_first(
-            self.scenario, torch.from_numpy(q.reshape(m, k, -1)).to(dt), torch.from_numpy(T[rows]),
-            torch.from_numpy(reach.reshape(m, k)))
+            self.scenario, torch.from_numpy(hits.q[rows, :h]).to(dt), torch.from_numpy(T[rows]),
+            torch.from_numpy(hits.reach[rows, :h]))
         done = rows[got.numpy()]
         Q[done], ok[done] = second.double().numpy(), True
 
-    def _first_free(self, C, T, npdt, Q, ok, begin: int, end: int) -> None:
+    def _first_free(self, C, T, npdt, Q, ok, begin: int, end: int, hits: _Hits) -> None:
         """In place: each target not ``ok`` gets its first candidate of ``[begin, end)`` that
-        passes the check and is collision-free, where there is one."""
+        passes the check and is collision-free, where there is one; those that reach the pose
+        and collide go into ``hits``."""
         rows = np.nonzero(~ok)[0]
         span = self._span(len(rows), begin, end)
         while len(rows):
@@ -151,5 +175,18 @@ class CollisionRoute:
             free[reach] = self.free(q[reach], T[rows[reach]])
             Q[rows[free]], ok[rows[free]] = q[free], True
             again = reach & ~free  # resume after the colliding candidate
+            hits.add(rows[again], which[again], q[again])
             rows, span = rows[again], span[again]
             span[:, 0] = which[again] + 1
+
+
+class _Hits:
+    """The candidates' refinements that reached the pose and collide: ``q (n, candidates,
+    out_dim)``, valid where ``reach (n, candidates)``."""
+
+    def __init__(self, n: int, candidates: int, d: int):
+        self.q = np.empty((n, candidates, d))
+        self.reach = np.zeros((n, candidates), dtype=bool)
+
+    def add(self, rows: np.ndarray, which: np.ndarray, q: np.ndarray) -> None:
+        self.q[rows, which], self.reach[rows, which] = q, True
