@@ -3,6 +3,7 @@ the ordinary torch path answers, raises what it raises, and is really taken."""
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 import subprocess
@@ -150,39 +151,60 @@ def test_every_network_configuration_agrees_or_falls_back(scenario, bound, activ
     assert (answered == 0) if activation == "gelu" else (answered >= len(T))
 
 
-@pytest.mark.parametrize("bound, angular", [("sin", True), ("sin", False), ("tanh", True),
-                                            ("clamp", True), ("clamp", False)])
-def test_the_compiled_head_gives_the_numpy_heads_bytes(bound, angular, samplers):
-    """kernels.head_answers (the head's arithmetic after numpy's atan2 and sin / tanh, and the
-    clamp into the limits) gives the bytes of Plan.head's numpy operations, outputs pushed onto
-    the head's bounds and the limits included (weights scaled up), in both dtypes; and so does
-    a shipped sampler's."""
+def test_the_one_target_kernels_features_are_torchs_bytes(samplers):
+    """kernels._features_one (Plan.sample's features) gives the bytes of torch's
+    ``features_unchecked`` cast to float32, for the pose features and both planar encodings, in
+    both dtypes, the planar arm's origin (no pull) and targets far out of reach (pulled in)
+    included; but the polar encoding's ``sqrt(1 - r)``, where torch's float32 square root is an
+    ulp from the correctly rounded one the kernel takes."""
     pytest.importorskip("numba")
-    cases = []
-    for scenario in ("planar2", "ammr-wbc", "kinova"):
-        scn = samplers(scenario).scenario if scenario == "kinova" else rk.scenario(scenario)
-        cfg = rk.TrainConfig(hidden=(16, 16), bound=bound, angular=angular, heads=3)
-        s = rk.make_sampler("robkinet").setup(scn, cfg)
-        with torch.no_grad():
-            for p in s.net.parameters():
-                p.mul_(4.0)
-        cases.append(s)
-    cases.append(samplers("z1"))
-    for s in cases:
+    from robkinet.scenarios.planar2 import Planar2
+
+    cases = [samplers("kinova").scenario, rk.scenario("ammr-wbc"), Planar2("polar"),
+             Planar2("xy")]
+    for scn in cases:
+        s = rk.make_sampler("robkinet").setup(scn, rk.TrainConfig(hidden=(8,), heads=2))
         plan = lean.plan(s)
-        assert plan is not None and plan.head_consts is not None
+        assert plan is not None
         for dtype in (torch.float32, torch.float64):
-            T = s.scenario.sample_targets(30, seed=4, dtype=dtype)
-            for i in range(len(T)):
-                a = plan.proposed(T[i : i + 1])[0]
-                got = plan.propose(a)
-                consts, plan.head_consts = plan.head_consts, None
-                try:
-                    want = plan.propose(a)  # the numpy head
-                finally:
-                    plan.head_consts = consts
-                assert got.dtype == want.dtype == a.dtype
-                assert got.tobytes() == want.tobytes(), (type(s.scenario).__name__, bound, dtype, i)
+            T = scn.sample_targets(200, seed=3, dtype=dtype)
+            if isinstance(scn, Planar2):
+                T[:40, :2, 3] *= torch.linspace(0.0, 30.0, 40, dtype=dtype)[:, None]
+            want = scn.features_unchecked(T).to(torch.float32).numpy()
+            f32, fkind, feat = plan._propose_args[T.numpy().dtype.type][:3]
+            got = np.stack([plan.k._features_one(T[i].numpy(), fkind, feat, f32)
+                            for i in range(len(T))])
+            assert got.dtype == np.float32 and got.shape == want.shape
+            exact = slice(None) if got.shape[1] != 6 else slice(0, 5)
+            assert got[:, exact].tobytes() == want[:, exact].tobytes(), (type(scn).__name__, dtype)
+            if got.shape[1] == 6:  # sqrt(1 - r): torch's float32 sqrt is not IEEE's, 1 ulp off
+                assert (np.abs(got[:, 5] - want[:, 5]) <= np.spacing(want[:, 5])).all()
+
+
+@pytest.mark.parametrize("activation", ["silu", "relu", "tanh"])
+def test_the_one_target_kernels_body_is_torchs_to_float32_rounding(activation, samplers):
+    """kernels._body_one (the MLP of Plan.sample, sums in SIMD order) is within a few float32
+    roundings of torch's body: against the float64 body, no more than 4 times torch's own
+    float32 error plus 1e-6 of the largest output; weights scaled up so that the activations
+    work far from zero."""
+    pytest.importorskip("numba")
+    scn = samplers("kinova").scenario
+    s = rk.make_sampler("robkinet").setup(scn, rk.TrainConfig(hidden=(256, 64), heads=3,
+                                                              activation=activation))
+    with torch.no_grad():
+        for p in s.net.parameters():
+            p.mul_(3.0)
+    plan = lean.plan(s)
+    T = scn.sample_targets(100, seed=6, dtype=torch.float32)
+    x = scn.features_unchecked(T).to(torch.float32)
+    with torch.no_grad():
+        want32 = s.net.body(x).numpy()
+        want64 = copy.deepcopy(s.net.body).double()(x.double()).numpy()
+    got = np.stack([plan.k._body_one(x[i].numpy(), plan.Ws, plan.bs, plan.acts)[0]
+                    for i in range(len(x))])
+    assert got.dtype == np.float32 and got.shape == want32.shape
+    err, err_torch = np.abs(got - want64).max(), np.abs(want32 - want64).max()
+    assert err <= 4 * err_torch + 1e-6 * np.abs(want64).max(), (activation, err, err_torch)
 
 
 @pytest.mark.parametrize("bound, angular", [("sin", True), ("tanh", False), ("clamp", True)])

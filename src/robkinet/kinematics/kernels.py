@@ -48,7 +48,7 @@ from .transforms import hat_so3
 
 __all__ = ["chain_arrays", "ur_arm_arrays", "forward", "jacobian", "ur_ik_clamped", "check_joints",
            "check_base_ur", "lm", "answer_batch", "rank_batch", "head_answers", "heads_batch",
-           "plainly_valid_poses", "CHECK_COLUMNS"]
+           "plainly_valid_poses", "propose_one", "sample_one", "CHECK_COLUMNS"]
 
 HALF_PI = math.pi / 2
 TWO_PI = 2 * math.pi
@@ -73,15 +73,18 @@ def _cache_dir_fallback() -> None:
     numba.config.CACHE_DIR = os.path.join(tempfile.gettempdir(), f"robkinet-numba-{user}")
 
 
-def _jit(f=None, *, inline: bool = False, nogil: bool = False):
+def _jit(f=None, *, inline: bool = False, nogil: bool = False, reassociate: bool = False):
     """``numba.njit`` with an on-disk cache and numpy's error model (a division by zero gives
     inf or NaN, as in torch, instead of raising); ``inline``: inlined where it is called (the
     innermost helpers: no call, no reference counting of their array arguments; FK ~20 %
-    faster); ``nogil``: releases the GIL (an entry point that threads run side by side)."""
+    faster); ``nogil``: releases the GIL (an entry point that threads run side by side);
+    ``reassociate``: sums may be taken in another order (and multiply-adds fused), so that a
+    dot product runs in SIMD lanes, as BLAS sums it (NaN and inf keep their meaning)."""
     if f is None:
-        return lambda g: _jit(g, inline=inline, nogil=nogil)
+        return lambda g: _jit(g, inline=inline, nogil=nogil, reassociate=reassociate)
     options = {"cache": True, "error_model": "numpy", "nogil": nogil,
-               **({"inline": "always"} if inline else {})}
+               **({"inline": "always"} if inline else {}),
+               **({"fastmath": {"reassoc", "contract", "nsz"}} if reassociate else {})}
     try:
         return numba.njit(**options)(f)
     except RuntimeError:  # "cannot cache function ...: no locator available"
@@ -361,7 +364,7 @@ def jacobian(q, pre, rk, rk2, ra, axis, prism, index, offset, tail):
     return T, J
 
 
-# -- the network's bounded head (the arithmetic after numpy's atan2 and sin / tanh) -------------
+# -- the network's bounded head (the arithmetic after atan2 and sin / tanh) ---------------------
 @_jit(inline=True)
 def _np_max(a, b):
     """``np.maximum(a, b)``: NaN if either is, else ``b`` where they are equal (±0)."""
@@ -381,7 +384,7 @@ def head_answers(at, u, shift, shift_mid, b_mid, b_half, order, h_lo, h_hi, thro
     clamped into ``lo``/``hi`` (``np.minimum(np.maximum(·))``, in that dtype), from the angles
     ``at (heads, na)`` (float64 ``atan2``, rounded to float32 here) and the bounded outputs ``u
     (heads, nb)`` (float32, ``sin`` / ``tanh`` already applied): float32 arithmetic element by
-    element as numpy's (``lean.Plan.head``'s) — the angle plus ``shift_mid`` where ``shift``,
+    element as :class:`~robkinet.nn.BoundedHead`'s — the angle plus ``shift_mid`` where ``shift``,
     ``b_mid + b_half · u``, put in output order (``out[:, j]`` = value ``order[j]``), clamped
     into ``h_lo``/``h_hi``; ``mode`` 0: the clamped value, 1: the straight-through ``q + (clamped
     − q)``, 2: the straight-through where ``through``, else the clamped value."""
@@ -432,6 +435,134 @@ def heads_batch(raw, first, last, gather, n_ang, squash, shift, shift_mid, b_mid
                 u[k, b] = x
         head_answers(at, u, shift, shift_mid, b_mid, b_half, order, h_lo, h_hi, through, mode, lo,
                      hi, C[i])
+
+
+# -- one target: the features, the network and its head, then the answer (lean.Plan.sample) -----
+#: the network body's activations after a layer (``dims[l, 3]``)
+ACT_NONE, ACT_SILU, ACT_RELU, ACT_TANH = 0, 1, 2, 3
+#: the features (``fkind``): a pose's :func:`~robkinet.scenarios.pose_features`, the planar
+#: arm's polar and xy features
+FEAT_POSE, FEAT_POLAR, FEAT_XY = 0, 1, 2
+
+
+@_jit(reassociate=True)
+def _dense(W, b, x, y):
+    """``y = W x + b`` in float32 (``W (o, i)``): a BLAS matrix-vector product's values to
+    rounding (the sum's order is the vector units')."""
+    for r in range(W.shape[0]):
+        acc = np.float32(0.0)
+        for c in range(W.shape[1]):
+            acc += W[r, c] * x[c]
+        y[r] = acc + b[r]
+
+
+@_jit
+def _features_one(a, fkind, feat, f32):
+    """``Scenario.features_unchecked`` of the target ``a (4, 4)`` in its dtype, as float32:
+    ``feat`` (in ``a``'s dtype) the pose features' centre and scale ``[c (3), s (3)]``, or the
+    planar features' ``[far · reach, reach, 1, 0, 1e-9, 1e-12]``; the same operations, one by
+    one, as :meth:`robkinet.methods.lean.Plan.features` (``f32``: ``a`` is float32)."""
+    if fkind == FEAT_POSE:
+        x = np.empty(9, dtype=np.float32)
+        for r in range(3):
+            x[r] = np.float32((a[r, 3] - feat[r]) / feat[3 + r])
+            x[3 + r] = np.float32(a[r, 0])
+            x[6 + r] = np.float32(a[r, 2])
+        return x
+    far_reach, reach, one, zero = feat[0], feat[1], feat[2], feat[3]
+    px, py = a[0, 3], a[1, 3]
+    ax, ay = abs(px), abs(py)
+    amax = ay if ay > ax else ax  # Python's max and min: the first unless the second wins
+    pull = one
+    if amax != 0:  # torch's ``far_reach / amax`` is ``reciprocal(amax) * far_reach``
+        pull = one / amax * far_reach
+        if one < pull:
+            pull = one
+    px, py = px * pull / reach, py * pull / reach
+    if fkind == FEAT_XY:
+        x = np.empty(2, dtype=np.float32)
+        x[0], x[1] = np.float32(px), np.float32(py)
+        return x
+    if f32:  # torch's float32 norm: fma(y, y, x·x)
+        r = np.sqrt(np.float32(np.float64(py) * np.float64(py) + np.float64(px * px)))
+    else:
+        r = np.sqrt(px * px + py * py)
+    dd = feat[4] if feat[4] > r else r
+    e = one - r
+    edge = np.sqrt((zero if zero > e else e) + feat[5])
+    x = np.empty(6, dtype=np.float32)
+    x[0], x[1], x[2], x[3] = np.float32(px), np.float32(py), np.float32(px / dd), np.float32(py / dd)
+    x[4], x[5] = np.float32(r), np.float32(edge)
+    return x
+
+
+@_jit
+def _body_one(x, Ws, bs, acts):
+    """The network body's raw outputs ``(1, heads · raw_dim)`` float32 for the features ``x``:
+    per layer ``l``, :func:`_dense` with ``Ws[l]``, ``bs[l]`` (float32, the network's own
+    parameters), then the activation ``acts[l]`` in float32 as torch's (SiLU ``x / (1 +
+    exp(-x))``)."""
+    for layer in range(len(Ws)):
+        W = Ws[layer]
+        act = acts[layer]
+        y = np.empty(W.shape[0], dtype=np.float32)
+        _dense(W, bs[layer], x, y)
+        if act == ACT_SILU:
+            for r in range(y.shape[0]):
+                y[r] = y[r] / (np.float32(1.0) + np.exp(-y[r]))
+        elif act == ACT_RELU:
+            for r in range(y.shape[0]):
+                y[r] = _np_max(y[r], np.float32(0.0))
+        elif act == ACT_TANH:
+            for r in range(y.shape[0]):
+                y[r] = np.tanh(y[r])
+        x = y
+    return x.reshape((1, x.shape[0]))
+
+
+@_jit
+def propose_one(a, f32, fkind, feat, Ws, bs, acts, gather, n_ang, squash, shift, shift_mid, b_mid,
+                b_half, order, h_lo, h_hi, through, mode, lo, hi, C):
+    """``C (1, heads, out_dim)`` = every head's answer for the one target ``a (4, 4)`` (float64
+    values of ``lo``'s dtype, inside ``lo``/``hi``): :func:`_features_one`, the body
+    (:func:`_body_one`), then :func:`heads_batch`'s head."""
+    raw = _body_one(_features_one(a, fkind, feat, f32), Ws, bs, acts)
+    heads_batch(raw, 0, 1, gather, n_ang, squash, shift, shift_mid, b_mid, b_half, order, h_lo,
+                h_hi, through, mode, lo, hi, C)
+
+
+@_jit
+def sample_one(a, f32, fkind, feat, Ws, bs, acts, gather, n_ang, squash, shift, shift_mid, b_mid,
+               b_half, order, h_lo, h_hi, through, mode, heads, starts, refine, in_lo, in_hi, G,
+               Ga, base_ur, arm_lo, arm_hi, dh, mount, lo, hi, region, ptol, rtol, w,
+               branch_weight, c_lo, c_hi, turn, rotation, iterations, damping, lm_ptol, lm_rtol,
+               restart_iterations, Q, ok, which):
+    """``sample(a, refine=refine)`` for one target ``a (4, 4)`` in one call: its heads
+    (:func:`propose_one`, inside ``in_lo``/``in_hi``: the answers' dtype) and then
+    :func:`answer_batch`'s answer over all its candidates (``G``, ``Ga``: the chains packed by
+    :func:`pack_chain`) into ``Q (1, d)`` (the answers' dtype), ``ok (1,)`` and ``which
+    (1,)``."""
+    d = in_lo.shape[0]
+    C = np.empty((1, heads, d))
+    propose_one(a, f32, fkind, feat, Ws, bs, acts, gather, n_ang, squash, shift, shift_mid, b_mid,
+                b_half, order, h_lo, h_hi, through, mode, in_lo, in_hi, C)
+    T = np.empty((1, 4, 4))
+    for r in range(4):
+        for c in range(4):
+            T[0, r, c] = a[r, c]
+    scratch = _answer_scratch(heads, d, starts.shape[0], base_ur, G.shape[0] - 1)
+    Q64 = np.empty((1, d))
+    _answer_target(C, T, starts, 0, 0, heads + starts.shape[0], base_ur, refine, f32, in_lo,
+                   in_hi, G, Ga, arm_lo, arm_hi, dh, mount, lo, hi, region, ptol, rtol, w,
+                   branch_weight, c_lo, c_hi, turn, rotation, iterations, damping, lm_ptol,
+                   lm_rtol, restart_iterations, Q64, ok, which, scratch)
+    for j in range(d):  # (values of Q's dtype)
+        Q[0, j] = Q64[0, j]
+
+
+def pack_chain(chain) -> np.ndarray:
+    """A chain's arrays (:func:`chain_arrays`) packed as the kernels pass them (made once)."""
+    return _pack(*chain)
 
 
 @_jit
@@ -1084,60 +1215,76 @@ def answer_batch(C, T, starts, first, last, span, base_ur, refine, f32, in_lo, i
     refinement (with ``refine`` and ``span[i, 0] == 0``) or the best head as proposed. (A
     caller resumes a target after candidate ``k`` with ``span[i, 0] = k + 1``.) Releases the
     GIL: threads may run disjoint ranges; every scratch array is made once per call."""
-    h, d = C.shape[1], C.shape[2]
-    cols = 4 + 6 if base_ur else 4
-    order = np.empty(h, dtype=np.int64)
-    score = np.empty(h)
-    ref = np.empty((1, d))
-    res = np.empty((h, cols))
-    rs = np.empty((starts.shape[0], cols))
-    res1 = np.empty((1, cols))
     G = _pack(chain[0], chain[1], chain[2], chain[3], chain[4], chain[5], chain[6], chain[7],
               chain[8])
     Ga = _pack(arm[0], arm[1], arm[2], arm[3], arm[4], arm[5], arm[6], arm[7], arm[8])
-    ws = _workspace(d + 6 if base_ur else d, chain[0].shape[0])
-    n_cand = h + starts.shape[0] if refine else 1
+    scratch = _answer_scratch(C.shape[1], C.shape[2], starts.shape[0], base_ur, chain[0].shape[0])
     for i in range(first, last):
-        Tt = T[i]
-        begin, end = span[i, 0], min(span[i, 1], n_cand)
-        _check_rows(base_ur, C[i], Tt, G, Ga, arm_lo, arm_hi, dh, mount, lo, hi, region, ptol,
-                    rtol, w, branch_weight, res, ws, False, _NO_POSE)
-        _scores_order(res, order, score)
-        b = order[0]
-        passed = False
-        _copy_row(C[i, b], Q[i])
-        which[i] = -1
-        k = begin
-        while k < min(end, h) and not passed:
-            j = order[k]
-            if not refine:  # k == 0: the best head as proposed
-                passed = res[b, 0] != 0
-            elif _refined(C[i, j], res[j], Tt, base_ur, f32, in_lo, in_hi, G, Ga, arm_lo, arm_hi,
-                          dh, mount, lo, hi, region, ptol, rtol, w, branch_weight, c_lo, c_hi,
-                          turn, rotation, iterations, damping, lm_ptol, lm_rtol, ref, res1, ws):
-                _copy_row(ref[0], Q[i])  # the refinement replaces the proposal (an original
-                passed = True  # that passed is kept only where its refinement fails)
-            elif k == 0:
-                passed = res[b, 0] != 0
-                if not passed:
-                    _copy_row(ref[0], Q[i])
-            if passed:
-                which[i] = k
-            k += 1
-        if not passed and end > h:
-            if base_ur:  # the starts' arm branches (a joints' start needs no check row)
-                _check_rows(base_ur, starts, Tt, G, Ga, arm_lo, arm_hi, dh, mount, lo, hi,
-                            region, ptol, rtol, w, branch_weight, rs, ws, False, _NO_POSE)
-            for r in range(max(k, h) - h, end - h):
-                if _refined(starts[r], rs[r], Tt, base_ur, f32, in_lo, in_hi, G, Ga, arm_lo,
-                            arm_hi, dh, mount, lo, hi, region, ptol, rtol, w, branch_weight, c_lo,
-                            c_hi, turn, rotation, restart_iterations, damping, lm_ptol, lm_rtol,
-                            ref, res1, ws):
-                    _copy_row(ref[0], Q[i])
-                    passed = True
-                    which[i] = h + r
-                    break
-        ok[i] = passed
+        _answer_target(C, T, starts, i, span[i, 0], span[i, 1], base_ur, refine, f32, in_lo,
+                       in_hi, G, Ga, arm_lo, arm_hi, dh, mount, lo, hi, region, ptol, rtol, w,
+                       branch_weight, c_lo, c_hi, turn, rotation, iterations, damping, lm_ptol,
+                       lm_rtol, restart_iterations, Q, ok, which, scratch)
+
+
+@_jit
+def _answer_scratch(h, d, n_starts, base_ur, m):
+    """:func:`_answer_target`'s scratch arrays for ``h`` heads of ``d`` outputs, ``n_starts``
+    restarts and a chain of ``m`` joints: ``(order, score, ref, res, rs, res1, ws)``."""
+    cols = 4 + 6 if base_ur else 4
+    return (np.empty(h, dtype=np.int64), np.empty(h), np.empty((1, d)), np.empty((h, cols)),
+            np.empty((n_starts, cols)), np.empty((1, cols)), _workspace(d + 6 if base_ur else d, m))
+
+
+@_jit
+def _answer_target(C, T, starts, i, begin, end, base_ur, refine, f32, in_lo, in_hi, G, Ga,
+                   arm_lo, arm_hi, dh, mount, lo, hi, region, ptol, rtol, w, branch_weight, c_lo,
+                   c_hi, turn, rotation, iterations, damping, lm_ptol, lm_rtol,
+                   restart_iterations, Q, ok, which, scratch):
+    """Target ``i`` of :func:`answer_batch` (candidates ``begin <= k < end``), with the packed
+    chains ``G``, ``Ga`` and :func:`_answer_scratch`'s arrays."""
+    order, score, ref, res, rs, res1, ws = scratch
+    h = C.shape[1]
+    n_cand = h + starts.shape[0] if refine else 1
+    Tt = T[i]
+    end = min(end, n_cand)
+    _check_rows(base_ur, C[i], Tt, G, Ga, arm_lo, arm_hi, dh, mount, lo, hi, region, ptol,
+                rtol, w, branch_weight, res, ws, False, _NO_POSE)
+    _scores_order(res, order, score)
+    b = order[0]
+    passed = False
+    _copy_row(C[i, b], Q[i])
+    which[i] = -1
+    k = begin
+    while k < min(end, h) and not passed:
+        j = order[k]
+        if not refine:  # k == 0: the best head as proposed
+            passed = res[b, 0] != 0
+        elif _refined(C[i, j], res[j], Tt, base_ur, f32, in_lo, in_hi, G, Ga, arm_lo, arm_hi,
+                      dh, mount, lo, hi, region, ptol, rtol, w, branch_weight, c_lo, c_hi,
+                      turn, rotation, iterations, damping, lm_ptol, lm_rtol, ref, res1, ws):
+            _copy_row(ref[0], Q[i])  # the refinement replaces the proposal (an original
+            passed = True  # that passed is kept only where its refinement fails)
+        elif k == 0:
+            passed = res[b, 0] != 0
+            if not passed:
+                _copy_row(ref[0], Q[i])
+        if passed:
+            which[i] = k
+        k += 1
+    if not passed and end > h:
+        if base_ur:  # the starts' arm branches (a joints' start needs no check row)
+            _check_rows(base_ur, starts, Tt, G, Ga, arm_lo, arm_hi, dh, mount, lo, hi,
+                        region, ptol, rtol, w, branch_weight, rs, ws, False, _NO_POSE)
+        for r in range(max(k, h) - h, end - h):
+            if _refined(starts[r], rs[r], Tt, base_ur, f32, in_lo, in_hi, G, Ga, arm_lo,
+                        arm_hi, dh, mount, lo, hi, region, ptol, rtol, w, branch_weight, c_lo,
+                        c_hi, turn, rotation, restart_iterations, damping, lm_ptol, lm_rtol,
+                        ref, res1, ws):
+                _copy_row(ref[0], Q[i])
+                passed = True
+                which[i] = h + r
+                break
+    ok[i] = passed
 
 
 @_jit(nogil=True)

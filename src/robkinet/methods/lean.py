@@ -9,11 +9,11 @@ describe themselves to the compiled kernels (:meth:`~robkinet.scenarios.Scenario
 * **one target** (``(1, 4, 4)``, :meth:`Plan.sample`): validation once, in a kernel
   (:meth:`Plan.plain_poses`, a hair stricter than :func:`~robkinet.validation.check_poses`:
   whatever it refuses, and anything unusual — another type, shape, dtype or device — takes the
-  batch route, whose torch validation raises the documented error); the features, the MLP
-  (float32, from the network's own weights, shared, not copied) and the bounded head's atan2
-  and sin / tanh in numpy, the rest of the head and the clamp into the limits in one kernel call
-  (:func:`~robkinet.kinematics.kernels.head_answers`: numpy's float32 operations, the same
-  bytes); then the kernels;
+  batch route, whose torch validation raises the documented error); then everything in one
+  kernel call (:func:`~robkinet.kinematics.kernels.sample_one`): the features, the MLP (float32,
+  from the network's own weights, shared, not copied), the bounded head and the clamp into the
+  limits, and what the kernels do below. (Python and torch calls cost ~0.5–2 µs each here, the
+  arguments' unboxing ~0.1 µs each: one call is most of what makes batch 1 fast.)
 * **a batch**: validated by that kernel where it plainly passes (:meth:`Plan.plain_poses`),
   else by the torch path itself (its errors); the batch cut in ``torch.get_num_threads()``
   parts, each part's features and MLP in torch, then the head and the clamp into the limits
@@ -67,20 +67,11 @@ _off = 0  # depth of disabled() contexts, process-wide
 _lock = threading.Lock()
 _kernels = None  # the kernels module once imported, False when numba is missing or fails
 
-#: the activations the numpy MLP computes (float32), by module type
-def _silu(x: np.ndarray) -> np.ndarray:
-    """``x / (1 + exp(-x))`` (torch's SiLU), in place of a temporary."""
-    t = np.negative(x)
-    np.exp(t, out=t)
-    t += np.float32(1.0)
-    return np.divide(x, t, out=t)
-
-
-_ACTIVATIONS = {
-    torch.nn.SiLU: _silu,
-    torch.nn.ReLU: lambda x: np.maximum(x, np.float32(0.0)),
-    torch.nn.Tanh: np.tanh,
-}
+#: the activations the one-target kernel computes (float32, as torch), by module type: their
+#: codes there (kernels.ACT_SILU, …)
+_ACTIVATIONS = {torch.nn.SiLU: 1, torch.nn.ReLU: 2, torch.nn.Tanh: 3}
+#: the targets' and answers' dtypes the kernels take
+_FLOATS = (np.float32, np.float64)
 
 
 def enabled() -> bool:
@@ -169,24 +160,27 @@ class Plan:
         if not self.params or any(p.dtype != torch.float32 or p.device.type != "cpu"
                                   for p in self.params):
             raise _Unsupported
-        self.layers = []
+        Ws, bs, acts = [], [], []  # the weights as views: in-place updates show through
         for i, m in enumerate(layers):
             if i % 2 == 0:
                 if type(m) is not torch.nn.Linear or m.bias is None:
                     raise _Unsupported
-                self.layers.append((m.weight.detach().numpy(), m.bias.detach().numpy(), None))
+                Ws.append(m.weight.detach().numpy())
+                bs.append(m.bias.detach().numpy())
+                acts.append(0)
             elif type(m) in _ACTIVATIONS:
-                w, b, _ = self.layers[-1]
-                self.layers[-1] = (w, b, _ACTIVATIONS[type(m)])
+                acts[-1] = _ACTIVATIONS[type(m)]
             else:
                 raise _Unsupported
-        if len(layers) % 2 == 0 or self.layers[-1][2] is not None:
+        if len(layers) % 2 == 0 or acts[-1] != 0:
             raise _Unsupported
+        if not all(x.flags.c_contiguous for x in Ws + bs):
+            raise _Unsupported
+        self.Ws, self.bs, self.acts = tuple(Ws), tuple(bs), np.array(acts, dtype=np.int64)
         self.ptrs = [p.data_ptr() for p in self.params]
         # -- the head (BoundedHead.forward)
         if head.bound not in ("sin", "tanh", "clamp"):
             raise _Unsupported
-        self.bound, self.raw_dim = head.bound, head.raw_dim
         ang_out, sin_col, cos_col, bnd_out, bnd_col, j = [], [], [], [], [], 0
         for i, a in enumerate(head.angular):
             if a:
@@ -199,65 +193,59 @@ class Plan:
                 bnd_col.append(j)
                 j += 1
         # raw columns gathered as [sin parts | cos parts | bounded]; the answers computed as
-        # [angles | bounded], then put in output order
+        # [angles | bounded], then put in output order (kernels.heads_batch)
         self.n_ang = len(ang_out)
         self.gather = np.array(sin_col + cos_col + bnd_col, dtype=np.int64)
         order = np.argsort(np.array(ang_out + bnd_out))
-        self.order = None if (order == np.arange(len(order))).all() else order
         mid = head.mid.detach().numpy()
         shift = [k for k, i in enumerate(ang_out) if not head.periodic[i]]  # about mid-range
-        self.shift_mid = mid[ang_out][shift] if shift else None
-        self.shift = (slice(shift[0], shift[-1] + 1) if shift == list(range(shift[0], shift[-1] + 1))
-                      else np.array(shift, dtype=np.int64)) if shift else None
-        self.b_mid, self.b_half = mid[bnd_out], head.half_range.detach().numpy()[bnd_out]
-        self.h_lo, self.h_hi = head.lower.detach().numpy(), head.upper.detach().numpy()
-        self.through = np.array([a and not p for p, a in zip(head.periodic, head.angular,
-                                                              strict=True)])
-        self.plain_clamp = head.bound != "clamp" and tuple(head.angular) == tuple(head.periodic)
-        # the head's arithmetic after atan2 and sin / tanh in one kernel call
-        # (kernels.head_answers), where its constants are float32 as the numpy head's
         shift_mask = np.zeros(self.n_ang, dtype=np.bool_)
         shift_mid = np.zeros(self.n_ang, dtype=np.float32)
         if shift:
             shift_mask[shift] = True
-            shift_mid[shift] = self.shift_mid
-        f32 = (self.b_mid, self.b_half, self.h_lo, self.h_hi,
-               *(() if self.shift_mid is None else (self.shift_mid,)))
-        self.head_consts = None
-        if all(v.dtype == np.float32 for v in f32):
-            order = self.order if self.order is not None else np.arange(self.out_dim)
-            self.head_consts = (
-                shift_mask, shift_mid, *(np.ascontiguousarray(v) for v in (self.b_mid, self.b_half)),
-                np.ascontiguousarray(order, dtype=np.int64),
-                *(np.ascontiguousarray(v) for v in (self.h_lo, self.h_hi, self.through)),
-                0 if self.plain_clamp else 1 if head.bound == "clamp" else 2)
+            shift_mid[shift] = mid[ang_out][shift]
+        b_mid, b_half = mid[bnd_out], head.half_range.detach().numpy()[bnd_out]
+        h_lo, h_hi = head.lower.detach().numpy(), head.upper.detach().numpy()
+        if not all(v.dtype == np.float32 for v in (mid, b_half, h_lo, h_hi)):
+            raise _Unsupported  # the kernel's head arithmetic is float32, as the network's
+        through = np.array([a and not p for p, a in zip(head.periodic, head.angular, strict=True)])
+        plain_clamp = head.bound != "clamp" and tuple(head.angular) == tuple(head.periodic)
+        self.head_consts = (
+            shift_mask, shift_mid, *(np.ascontiguousarray(v) for v in (b_mid, b_half)),
+            np.ascontiguousarray(order, dtype=np.int64),
+            *(np.ascontiguousarray(v) for v in (h_lo, h_hi, through)),
+            0 if plain_clamp else 1 if head.bound == "clamp" else 2)
         # -- answers: inside the limits as each dtype holds them (Scenario.inside_limits)
         self.inward = {}
         for dt, npdt in ((torch.float32, np.float32), (torch.float64, np.float64)):
             inf = torch.full((self.out_dim,), math.inf, dtype=dt)
             self.inward[npdt] = (scenario.inside_limits(-inf).numpy().copy(),
                                  scenario.inside_limits(inf).numpy().copy())
-        # a batch's head (kernels.heads_batch): the raw columns, the squash, head_answers'
+        # a batch's head (kernels.heads_batch): the raw columns, the squash, the head's
         # constants and the limits, per answers' dtype
-        if self.head_consts is not None:
-            squash = {"clamp": 0, "sin": 1, "tanh": 2}[head.bound]
-            self.batch_head = {npdt: (self.gather, self.n_ang, squash, *self.head_consts,
-                                      *self.inward[npdt]) for npdt in self.inward}
+        squash = {"clamp": 0, "sin": 1, "tanh": 2}[head.bound]
+        self.batch_head = {npdt: (self.gather, self.n_ang, squash, *self.head_consts,
+                                  *self.inward[npdt]) for npdt in self.inward}
         self.inward64 = {t: tuple(np.asarray(v, dtype=np.float64) for v in lim)
                          for t, lim in self.inward.items()}
-        # -- features
+        # -- features (kernels._features_one): their constants in each dtype
         if spec.features == "pose" and len(spec.feature_params) == 6:
-            c = np.array(spec.feature_params[:3], dtype=np.float64)
-            s = np.array(spec.feature_params[3:], dtype=np.float64)
-            self.f_pose = {np.float32: (c.astype(np.float32), s.astype(np.float32)),
-                           np.float64: (c, s)}
+            fkind, n_features = kernels.FEAT_POSE, 9
+            feat = {t: np.array(spec.feature_params, dtype=np.float64).astype(t)
+                    for t in _FLOATS}
         elif spec.features in ("planar-polar", "planar-xy") and len(spec.feature_params) == 2:
+            polar = spec.features == "planar-polar"
+            fkind, n_features = (kernels.FEAT_POLAR, 6) if polar else (kernels.FEAT_XY, 2)
             reach, far = (float(v) for v in spec.feature_params)
-            self.f_planar = (far * reach, reach)
+            feat = {t: np.array([far * reach, reach, 1.0, 0.0, 1e-9, 1e-12], dtype=t)
+                    for t in _FLOATS}
         else:
             raise _Unsupported
-        if len(self.features(np.eye(4, dtype=np.float32))) != self.layers[0][0].shape[1]:
+        if n_features != self.Ws[0].shape[1]:
             raise _Unsupported
+        self._propose_args = {t: (t is np.float32, fkind, feat[t], self.Ws, self.bs, self.acts,
+                                  self.gather, self.n_ang, squash, *self.head_consts)
+                              for t in _FLOATS}
         # -- the check (float64, exact limits) and the refinement's constants
         as64 = lambda x: np.ascontiguousarray(np.array(x, dtype=np.float64))  # noqa: E731
         self.lo, self.hi = as64(scenario.lower.numpy()), as64(scenario.upper.numpy())
@@ -298,24 +286,35 @@ class Plan:
                                    self.chain, *self.check_consts, *self.lm_consts)
                        for npdt in (np.float32, np.float64) for r in (False, True)}
         self._span1 = {}  # one target's span over all candidates, by their number
+        # -- one target in one kernel call (kernels.sample_one): the proposal's constants, the
+        # packed chains and the check's and the refinement's
+        G, Ga = kernels.pack_chain(self.chain), kernels.pack_chain(arm[0])
+        self._one = {t: (*self._propose_args[t], self.heads, self.starts(t)) for t in _FLOATS}
+        self._one_rest = {t: (*self.inward64[t], G, Ga, self.base_ur, *arm[1:],
+                              *self.check_consts[5:], *self.lm_consts) for t in _FLOATS}
 
     def current(self, net) -> bool:
         """Whether ``net`` is the network this plan was built from, with the same parameter
         storage (``net.to(...)``, a replaced parameter: no)."""
-        return net is self.net and [p.data_ptr() for p in self.params] == self.ptrs
+        return net is self.net and list(map(torch.Tensor.data_ptr, self.params)) == self.ptrs
 
     # -- answering ---------------------------------------------------------------------
     def sample(self, targets, refine: bool = False):
         """``sample(targets, refine=refine)`` for one CPU target ``(1, 4, 4)``: ``(configs
         (1, out_dim), ok (1,))``, or ``None`` — take the ordinary path."""
-        one = self.proposed(targets)
-        if one is None:
+        a = self.plain_poses(targets)
+        if a is None or len(a) != 1:
             return None
-        a, cand = one
-        npdt = cand.dtype.type
-        Q, ok, _ = self.answer(cand[None].astype(np.float64), a[None].astype(np.float64),
-                               npdt, refine)
-        return torch.from_numpy(Q.astype(npdt) if npdt is np.float32 else Q), torch.from_numpy(ok)
+        npdt = a.dtype.type
+        Q = np.empty((1, self.out_dim), dtype=npdt)
+        ok = np.empty(1, dtype=np.bool_)
+        which = np.empty(1, dtype=np.int64)
+        self.k.sample_one(np.ascontiguousarray(a[0]), *self._one[npdt], bool(refine),
+                          *self._one_rest[npdt], Q, ok, which)
+        calls["lean"] += 1
+        if refine:
+            calls["restarts"] += int(which[0] >= self.heads or not ok[0])
+        return torch.from_numpy(Q), torch.from_numpy(ok)
 
     def proposed(self, targets) -> tuple[np.ndarray, np.ndarray] | None:
         """One CPU target ``(1, 4, 4)`` as ``(target (4, 4), every head's answer (heads,
@@ -348,15 +347,21 @@ class Plan:
         (:func:`~robkinet.kinematics.kernels.plainly_valid_poses`, a hair stricter than they
         are); else ``None``: anything unusual — another type, shape, dtype or device, a value in
         doubt — is left to them (their documented errors)."""
-        if not (type(targets) is torch.Tensor and targets.is_cpu and targets.dim() == 3
-                and targets.shape[0] > 0 and targets.shape[1:] == (4, 4)
-                and targets.dtype in (torch.float32, torch.float64)):
+        if type(targets) is not torch.Tensor:
             return None
-        try:
-            a = (targets.detach() if targets.requires_grad else targets).numpy()
-        except (RuntimeError, TypeError):  # e.g. a tensor with its negative bit set
+        try:  # a CPU tensor's view (each torch call costs ~0.5 µs: the checks on the view)
+            a = targets.numpy()
+        except (RuntimeError, TypeError):  # on another device, a dtype numpy lacks, requires
+            try:  # grad, its negative bit set, …
+                a = targets.detach().numpy() if targets.requires_grad else None
+            except (RuntimeError, TypeError):
+                a = None
+            if a is None:
+                return None
+        if not (a.ndim == 3 and a.shape[0] > 0 and a.dtype.type in _FLOATS
+                and self.k.plainly_valid_poses(a)):
             return None
-        return a if self.k.plainly_valid_poses(a) else None
+        return a
 
     def propose_batch(self, targets: torch.Tensor) -> torch.Tensor | None:
         """``NetworkSampler.propose_many(targets, heads)`` for validated CPU ``targets (n, 4,
@@ -367,8 +372,6 @@ class Plan:
         limits in :func:`~robkinet.kinematics.kernels.heads_batch` (the torch head's values to
         rounding: its float32 ``atan2`` and ``sin`` may be an ulp apart; a part's body gives the
         bits of the whole batch's, so any thread count gives the same answers)."""
-        if self.head_consts is None:
-            return None
         npdt = np.float32 if targets.dtype == torch.float32 else np.float64
         C = np.empty((len(targets), self.heads, self.out_dim))
         _in_parts(len(C), self._propose_part, targets, npdt, C)
@@ -409,7 +412,7 @@ class Plan:
                 span[:, 0], span[:, 1] = 0, self.candidates
         refine = bool(refine)
         _in_parts(n, self.k.answer_batch, C, T, self.starts(npdt),
-                  rest=(span, *self._fixed[npdt, refine], Q, ok, which))
+                  rest=(span, *self._fixed[npdt, refine], Q, ok, which), balance=True)
         calls["lean"] += n
         if refine:
             calls["restarts"] += (int(which[0] >= self.heads or not ok[0]) if n == 1 else
@@ -440,79 +443,14 @@ class Plan:
 
     def propose(self, a: np.ndarray) -> np.ndarray:
         """Every head's answer ``(heads, out_dim)`` for the target ``a (4, 4)``, in ``a``'s
-        dtype inside the limits (``NetworkSampler.propose_many``)."""
-        x = self.features(a).astype(np.float32, copy=False)
-        for w, b, act in self.layers:
-            x = np.dot(w, x)  # the BLAS call ``w @ x`` makes (the same bits), a little cheaper
-            x += b
-            if act is not None:
-                x = act(x)
-        raw = x.reshape(self.heads, self.raw_dim)
-        lo, hi = self.inward[a.dtype.type]
-        if self.head_consts is None:
-            q = self.head(raw).astype(a.dtype, copy=False)
-            return np.minimum(np.maximum(q, lo), hi)
-        # numpy's atan2 and sin / tanh on the arrays :meth:`head` has (the same bits), the rest
-        # of the head and the clamp into the limits in one kernel call
-        g = raw.take(self.gather, axis=1)
-        na = self.n_ang
-        at = np.arctan2(g[:, :na].astype(np.float64), g[:, na : 2 * na].astype(np.float64))
-        u = g[:, 2 * na :]
-        if self.bound == "sin":
-            u = np.sin(u)
-        elif self.bound == "tanh":
-            u = np.tanh(u)
-        out = np.empty((self.heads, self.out_dim), dtype=a.dtype)
-        self.k.head_answers(at, np.ascontiguousarray(u), *self.head_consts, lo, hi, out)
-        return out
-
-    def features(self, a: np.ndarray) -> np.ndarray:
-        """``Scenario.features_unchecked`` of one target, in its dtype."""
-        dt = a.dtype.type
-        if self.spec.features == "pose":
-            c, s = self.f_pose[dt]
-            return np.concatenate([(a[:3, 3] - c) / s, a[:3, 0], a[:3, 2]])
-        # scalar arithmetic in the targets' dtype, operation for operation as torch does it
-        far_reach, reach = self.f_planar
-        x, y = a[0, 3], a[1, 3]
-        amax = max(abs(x), abs(y))
-        one = dt(1.0)
-        # torch's ``far_reach / amax`` is ``reciprocal(amax) * far_reach``; clamped at 1
-        pull = min(one / amax * dt(far_reach), one) if amax != 0 else one
-        x, y = x * pull / dt(reach), y * pull / dt(reach)
-        if self.spec.features == "planar-xy":
-            return np.array([x, y], dtype=dt)
-        if dt is np.float32:  # torch's float32 norm: fma(y, y, x·x)
-            r = np.sqrt(np.float32(float(y) * float(y) + float(x * x)))
-        else:
-            r = np.sqrt(x * x + y * y)
-        d = max(r, dt(1e-9))
-        edge = np.sqrt(max(one - r, dt(0.0)) + dt(1e-12))
-        return np.array([x, y, x / d, y / d, r, edge], dtype=dt)
-
-    def head(self, raw: np.ndarray) -> np.ndarray:
-        """``BoundedHead.forward`` of raw outputs ``(heads, raw_dim)`` (float32)."""
-        g = raw.take(self.gather, axis=1)
-        na = self.n_ang
-        q = np.empty((raw.shape[0], self.out_dim), dtype=np.float32)
-        if na:  # atan2 in float64, rounded: torch's float32 atan2 is within 1 ulp of it
-            q[:, :na] = np.arctan2(g[:, :na].astype(np.float64), g[:, na : 2 * na].astype(np.float64))
-            if self.shift_mid is not None:
-                q[:, self.shift] += self.shift_mid
-        if na < self.out_dim:
-            u = g[:, 2 * na :]
-            if self.bound == "sin":
-                u = np.sin(u)
-            elif self.bound == "tanh":
-                u = np.tanh(u)
-            q[:, na:] = self.b_mid + self.b_half * u
-        if self.order is not None:
-            q = q.take(self.order, axis=1)
-        clamped = np.minimum(np.maximum(q, self.h_lo), self.h_hi)
-        if self.plain_clamp:
-            return clamped
-        through = q + (clamped - q)  # the straight-through clamp, bit for bit
-        return through if self.bound == "clamp" else np.where(self.through, through, clamped)
+        dtype inside the limits (``NetworkSampler.propose_many``), in one kernel call
+        (:func:`~robkinet.kinematics.kernels.propose_one`: the features, the body in float32,
+        the head)."""
+        npdt = a.dtype.type
+        C = np.empty((1, self.heads, self.out_dim))
+        self.k.propose_one(np.ascontiguousarray(a), *self._propose_args[npdt],
+                           *self.inward64[npdt], C)
+        return C[0].astype(npdt)
 
 
 _NO_DH = np.zeros((4, 6))
@@ -520,23 +458,59 @@ _NO_MOUNT = np.eye(4)
 #: a batch is split over threads only in parts of at least this many targets (below it a
 #: thread's start costs more than it saves)
 MIN_PER_THREAD = 32
+#: the smallest chunk a thread takes when a batch's parts are balanced (:func:`_chunks`)
+MIN_CHUNK = 8
 _workers = None
 
 
-def _in_parts(n: int, kernel, *args, rest=()) -> None:
+def _in_parts(n: int, kernel, *args, rest=(), balance: bool = False) -> None:
     """``kernel(*args, first, last, *rest)`` over ``[0, n)``: one call, or for a large batch
     disjoint ranges on ``torch.get_num_threads()`` of :func:`_pool`'s threads (the kernels
-    release the GIL; torch runs each part's operations on the thread alone)."""
+    release the GIL; torch runs each part's operations on the thread alone).
+
+    The ranges are the thread count's equal parts, or with ``balance`` (work that differs
+    from target to target: the refinement, the restarts) shrinking chunks that each thread
+    takes in turn as it comes free (:func:`_chunks`), so that no thread is left with the few
+    costly targets at the end. Each target's answer is computed alone, so the ranges do not
+    change it."""
     threads = torch.get_num_threads()
     parts = _split(n, threads) if n >= 2 * MIN_PER_THREAD else [(0, n)]
     if len(parts) == 1:
         kernel(*args, 0, n, *rest)
         return
-    for f in [_pool().submit(_on_one_thread, kernel, *args, a, b, *rest) for a, b in parts]:
+    if balance:
+        take = _chunks(n, len(parts)).__next__
+        lock = threading.Lock()
+
+        def drain():
+            while True:
+                with lock:
+                    part = take()
+                if part is None:
+                    return
+                kernel(*args, *part, *rest)
+
+        jobs = [_pool().submit(_on_one_thread, drain) for _ in parts]
+    else:
+        jobs = [_pool().submit(_on_one_thread, kernel, *args, a, b, *rest) for a, b in parts]
+    for f in jobs:
         f.result()
     if _reset[0]:  # a worker's first torch.set_num_threads(1) also set torch's default: undone
         _reset[0] = False
         torch.set_num_threads(threads)
+
+
+def _chunks(n: int, threads: int):
+    """``[first, last)`` ranges covering ``[0, n)`` in order, each a ``1 / (2 threads)`` share
+    of what is left (at least :data:`MIN_CHUNK` targets), then ``None`` for ever: guided
+    scheduling."""
+    first = 0
+    while first < n:
+        last = min(n, first + max(MIN_CHUNK, -(-(n - first) // (2 * threads))))
+        yield first, last
+        first = last
+    while True:
+        yield None
 
 
 _worker = threading.local()
