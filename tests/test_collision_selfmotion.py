@@ -102,6 +102,7 @@ def test_sample_walks_alike_on_the_route_and_the_ordinary_path(shelf, monkeypatc
     kernel on the route, torch on the ordinary path), and give the same answers and ok flags."""
     pytest.importorskip("numba")
     T = shelf.scenario.sample_targets(1000, seed=HELD_OUT_SEED, dtype=torch.float64)[:400]
+    shelf.sample(T[:1], refine=True)  # the route made (it loads the kernel with one walk)
     calls = {"kernel": 0, "torch": 0}
     kernel, torch_walk = selfmotion.walk_compiled, selfmotion.walk
 

@@ -434,10 +434,17 @@ class CollisionChecker:
         if self._scatter is None:  # q's plain columns and continuous joints' (cos, sin) places
             plain = [(k, i) for k, i, cs in self._columns if not cs]
             turns = [(k, i) for k, i, cs in self._columns if cs]
-            self._scatter = tuple(np.array(v, dtype=np.int64).reshape(-1, 2).T for v in (plain, turns))
-        (pk, pi), (tk, ti) = self._scatter
+            (pk, pi), (tk, ti) = (np.array(v, dtype=np.int64).reshape(-1, 2).T for v in (plain, turns))
+            # every column plain, in q's order and side by side in Pinocchio's: one slice
+            run = (not turns and len(pk) == self.dof and len(pk) > 0
+                   and (pk == np.arange(len(pk))).all() and (np.diff(pi) == 1).all())
+            self._scatter = ((pk, pi), (tk, ti), slice(int(pi[0]), int(pi[0]) + len(pi)) if run else None)
+        (pk, pi), (tk, ti), run = self._scatter
         Q = np.empty((len(q), len(self._base_q)))
         Q[:] = self._base_q
+        if run is not None:
+            Q[:, run] = q
+            return Q
         Q[:, pi] = q[:, pk]
         if len(tk):
             Q[:, ti], Q[:, ti + 1] = np.cos(q[:, tk]), np.sin(q[:, tk])

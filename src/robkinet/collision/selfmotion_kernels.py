@@ -166,17 +166,28 @@ def _sdf(kind, x, y, z, s0, s1, s2):
 
 
 @numba.njit(**_OPTIONS)
-def _min_distance(R, t, frame, centre, radius, pi, pj, kind, oR, ot, osize, C):
-    """The sphere model's smallest signed distance for the frames ``R``, ``t`` (``C (S, 3)``:
-    scratch, the centres)."""
+def _min_distance(R, t, frame, centre, radius, pi, pj, kind, oR, ot, osize, first, lframe,
+                  lcentre, lradius, lpair, lpfirst, C, B):
+    """The sphere model's smallest signed distance for the frames ``R``, ``t`` (``C (S, 3)``,
+    ``B (L, 3)``: scratch, the sphere centres and the links' bounding-sphere centres).
+
+    A pair's distance is computed only where a lower bound of it is below the smallest so far,
+    so the minimum is the same as over every pair: a link against an obstacle is skipped where
+    its bounding sphere's is no closer (signed distances are 1-Lipschitz, and the bounding
+    sphere holds the link's spheres), a sphere against a box where its largest axis gap
+    ``max(|x| - half) - r`` is no closer, a link pair where its bounding spheres are no closer,
+    and a sphere pair where its centres are no closer."""
     S = centre.shape[0]
     for s in range(S):
         f = frame[s]
         for a in range(3):
             C[s, a] = (R[f, a, 0] * centre[s, 0] + R[f, a, 1] * centre[s, 1]
                        + R[f, a, 2] * centre[s, 2] + t[f, a])
-    # a pair's distance is computed only where a lower bound of it is below the smallest so far
-    # (the same minimum: the bounds only skip values that cannot be it)
+    for l in range(lframe.shape[0]):
+        f = lframe[l]
+        for a in range(3):
+            B[l, a] = (R[f, a, 0] * lcentre[l, 0] + R[f, a, 1] * lcentre[l, 1]
+                       + R[f, a, 2] * lcentre[l, 2] + t[f, a])
     best = np.inf
     for o in range(kind.shape[0]):
         ko, s0, s1, s2 = kind[o], osize[o, 0], osize[o, 1], osize[o, 2]
@@ -184,42 +195,59 @@ def _min_distance(R, t, frame, centre, radius, pi, pj, kind, oR, ot, osize, C):
         r10, r11, r12 = oR[o, 1, 0], oR[o, 1, 1], oR[o, 1, 2]
         r20, r21, r22 = oR[o, 2, 0], oR[o, 2, 1], oR[o, 2, 2]
         t0, t1, t2 = ot[o, 0], ot[o, 1], ot[o, 2]
-        for s in range(S):
-            u0, u1, u2 = C[s, 0] - t0, C[s, 1] - t1, C[s, 2] - t2
+        for l in range(lframe.shape[0]):
+            u0, u1, u2 = B[l, 0] - t0, B[l, 1] - t1, B[l, 2] - t2
             x = u0 * r00 + u1 * r10 + u2 * r20
             y = u0 * r01 + u1 * r11 + u2 * r21
             z = u0 * r02 + u1 * r12 + u2 * r22
-            # a box's signed distance is at least its largest axis gap max(|x| - half)
-            if ko == 0 and max(max(abs(x) - s0, abs(y) - s1), abs(z) - s2) - radius[s] >= best:
+            if _sdf(ko, x, y, z, s0, s1, s2) - lradius[l] >= best:
                 continue
-            best = min(best, _sdf(ko, x, y, z, s0, s1, s2) - radius[s])
-    for p in range(pi.shape[0]):
-        i, j = pi[p], pj[p]
-        lim = best + radius[i] + radius[j]
-        if lim <= 0.0:
+            for s in range(first[l], first[l + 1]):
+                u0, u1, u2 = C[s, 0] - t0, C[s, 1] - t1, C[s, 2] - t2
+                x = u0 * r00 + u1 * r10 + u2 * r20
+                y = u0 * r01 + u1 * r11 + u2 * r21
+                z = u0 * r02 + u1 * r12 + u2 * r22
+                if ko == 0 and max(max(abs(x) - s0, abs(y) - s1), abs(z) - s2) - radius[s] >= best:
+                    continue
+                best = min(best, _sdf(ko, x, y, z, s0, s1, s2) - radius[s])
+    for lp in range(lpair.shape[0]):
+        la, lb = lpair[lp, 0], lpair[lp, 1]
+        if _norm3(B[la, 0] - B[lb, 0], B[la, 1] - B[lb, 1], B[la, 2] - B[lb, 2]) - lradius[la] \
+                - lradius[lb] >= best:
             continue
-        x, y, z = C[i, 0] - C[j, 0], C[i, 1] - C[j, 1], C[i, 2] - C[j, 2]
-        if x * x + y * y + z * z >= lim * lim:
-            continue
-        best = min(best, _norm3(x, y, z) - radius[i] - radius[j])
+        for p in range(lpfirst[lp], lpfirst[lp + 1]):
+            i, j = pi[p], pj[p]
+            lim = best + radius[i] + radius[j]
+            if lim <= 0.0:
+                continue
+            x, y, z = C[i, 0] - C[j, 0], C[i, 1] - C[j, 1], C[i, 2] - C[j, 2]
+            if x * x + y * y + z * z >= lim * lim:
+                continue
+            best = min(best, _norm3(x, y, z) - radius[i] - radius[j])
     return best
 
 
 @numba.njit(**_OPTIONS)
-def min_distance(Q, off, axes, rev, frame, centre, radius, pi, pj, kind, oR, ot, osize, out):
-    """``out (n,)``: the sphere model's smallest signed distance at each row of ``Q (n, d)``."""
+def min_distance(Q, off, axes, rev, frame, centre, radius, pi, pj, kind, oR, ot, osize, first,
+                 lframe, lcentre, lradius, lpair, lpfirst, out):
+    """``out (n,)``: the sphere model's smallest signed distance at each row of ``Q (n, d)``
+    (the arrays of :func:`robkinet.collision.selfmotion.kernel_arrays`, less the tail and the
+    limits)."""
     d = Q.shape[1]
     R = np.empty((d + 1, 3, 3))
     t = np.empty((d + 1, 3))
     C = np.empty((centre.shape[0], 3))
+    B = np.empty((lframe.shape[0], 3))
     for r in range(Q.shape[0]):
         _frames(Q[r], off, axes, rev, R, t)
-        out[r] = _min_distance(R, t, frame, centre, radius, pi, pj, kind, oR, ot, osize, C)
+        out[r] = _min_distance(R, t, frame, centre, radius, pi, pj, kind, oR, ot, osize, first,
+                               lframe, lcentre, lradius, lpair, lpfirst, C, B)
 
 
 @numba.njit(nogil=True, **_OPTIONS)
 def walk_batch(Q0, T, off, axes, rev, tail, lo, hi, frame, centre, radius, pi, pj, kind, oR, ot,
-               osize, step, steps, corrections, damping, out):
+               osize, first, lframe, lcentre, lradius, lpair, lpfirst, step, steps, corrections,
+               damping, out):
     """``out (m, 7)``: :func:`~robkinet.collision.selfmotion.walk` of each row of ``Q0 (m, 7)``
     towards ``T (m, 4, 4)``."""
     d = Q0.shape[1]
@@ -233,6 +261,7 @@ def walk_batch(Q0, T, off, axes, rev, tail, lo, hi, frame, centre, radius, pi, p
     piv = np.empty(6, dtype=np.int64)
     n = np.empty(d)
     C = np.empty((centre.shape[0], 3))
+    B = np.empty((lframe.shape[0], 3))
     q = np.empty((2, d))
     prev = np.empty((2, d))
     for i in range(Q0.shape[0]):
@@ -284,7 +313,8 @@ def walk_batch(Q0, T, off, axes, rev, tail, lo, hi, frame, centre, radius, pi, p
                             v += J[a, k] * e[a]
                         q[way, k] = min(max(q[way, k] - v, lo[k]), hi[k])
                 _frames(q[way], off, axes, rev, R, t)
-                dist = _min_distance(R, t, frame, centre, radius, pi, pj, kind, oR, ot, osize, C)
+                dist = _min_distance(R, t, frame, centre, radius, pi, pj, kind, oR, ot, osize,
+                                     first, lframe, lcentre, lradius, lpair, lpfirst, C, B)
                 if dist > score:
                     score = dist
                     for j in range(d):

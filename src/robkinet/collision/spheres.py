@@ -622,6 +622,15 @@ class SphereModel:
                  for a, b in self.link_pairs]
         self.self_pairs = torch.tensor([p for block in pairs for p in block], dtype=torch.long
                                        ).reshape(-1, 2)
+        # per link: its spheres' range, its bounding sphere (frame, centre there, radius); per
+        # link pair: its links and its sphere pairs' range in self_pairs (:meth:`kernel_arrays`)
+        self._link_bounds = (
+            np.cumsum([0] + [len(m) for m in members]).astype(np.int64),
+            np.array([frame[link] for link in names], dtype=np.int64),
+            torch.stack(bound_local).numpy(), np.array(bound_radius, dtype=np.float64),
+            np.array([[names.index(a), names.index(b)] for a, b in self.link_pairs],
+                     dtype=np.int64).reshape(-1, 2),
+            np.cumsum([0] + [len(b) for b in pairs]).astype(np.int64))
         K = max((len(b) for b in pairs), default=1)
         L = max(len(m) for m in members)
         # the points carried by the chain's frames: the spheres' centres, then the links'
@@ -740,7 +749,11 @@ class SphereModel:
         :meth:`centres` places it), ``centre (S, 3)`` its centre in that frame, ``radius (S,)``,
         ``pair_i, pair_j (P,)`` the self-collision sphere pairs, and per obstacle ``kind (M,)``
         (0 box, 1 sphere, 2 capsule, 3 cylinder), its pose ``R (M, 3, 3)``, ``t (M, 3)`` and
-        ``size (M, 3)`` (a box's half sizes; else the radius, then half the length along z)."""
+        ``size (M, 3)`` (a box's half sizes; else the radius, then half the length along z);
+        then per link ``first (L + 1,)`` (its spheres are ``first[l] … first[l + 1] - 1``), its
+        bounding sphere's ``frame (L,)``, ``centre (L, 3)`` and ``radius (L,)`` (around each of
+        its spheres), and per self-collision link pair its links ``(LP, 2)`` and ``first (LP +
+        1,)`` (its sphere pairs' range in ``pair_i``, ``pair_j``)."""
         M = len(self.scene)
         kind = np.zeros(M, dtype=np.int64)
         R, t, size = np.zeros((M, 3, 3)), np.zeros((M, 3)), np.zeros((M, 3))
@@ -756,7 +769,7 @@ class SphereModel:
                     size[i, 1] = 0.5 * o.length
         pairs = self.self_pairs.numpy()
         out = (self._frame_of.numpy(), self._on_frame.numpy(), self.radii.numpy(),
-               pairs[:, 0], pairs[:, 1], kind, R, t, size)
+               pairs[:, 0], pairs[:, 1], kind, R, t, size, *self._link_bounds)
         return tuple(np.ascontiguousarray(a) for a in out)
 
     @property

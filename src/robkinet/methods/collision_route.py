@@ -57,6 +57,8 @@ class CollisionRoute:
         self.whole = type(self.scenario).full_configuration is Scenario.full_configuration
         self.clear = refinement.collision_aware(self.scenario)
         self.walk = self.whole and refinement.walks_self_motion(self.scenario)
+        if self.walk:  # load the walk's kernel now (~0.6 s), not in the first call that walks
+            selfmotion.walk_compiled(self.scenario.spheres, np.zeros((1, 7)), np.eye(4)[None])
 
     def sample(self, targets, refine: bool = False):
         """:meth:`lean.Plan.sample` with the collision check: one CPU target ``(1, 4, 4)``, or
