@@ -57,6 +57,7 @@ class CollisionRoute:
         self.whole = type(self.scenario).full_configuration is Scenario.full_configuration
         self.clear = refinement.collision_aware(self.scenario)
         self.walk = self.whole and refinement.walks_self_motion(self.scenario)
+        self._limits: dict = {}
         if self.walk:  # load the walk's kernel now (~0.6 s), not in the first call that walks
             selfmotion.walk_compiled(self.scenario.spheres, np.zeros((1, 7)), np.eye(4)[None])
 
@@ -110,11 +111,11 @@ class CollisionRoute:
         # is kept if it passes (as refine_answers keeps an original that passes)
         hit = np.nonzero(reach & ~ok)[0]
         if len(hit):
-            B, _, _ = plan.answer(C[hit], T[hit], npdt, True, self._span(len(hit), 0, 0))
+            # the best head as proposed, and whether it passes the check without collisions
+            B, raw_ok, _ = plan.answer(C[hit], T[hit], npdt, False, self._span(len(hit), 0, 1))
             refined = ~(Q[hit] == B).all(1)  # (not the head as proposed, kept by the kernel)
-            hit, B = hit[refined], B[refined]
+            hit, B, raw_ok = hit[refined], B[refined], raw_ok[refined]
             hits.add(hit, np.zeros(len(hit), dtype=np.int64), Q[hit])
-            _, raw_ok, _ = plan.answer(C[hit], T[hit], npdt, False, self._span(len(hit), 0, 1))
             keep = np.nonzero(raw_ok)[0]
             keep = keep[self.free(B[keep], T[hit[keep]])]
             Q[hit[keep]], ok[hit[keep]] = B[keep], True
@@ -136,18 +137,29 @@ class CollisionRoute:
         pending = hits.reach[:, begin:end] & ~ok[:, None]
         if not pending.any():
             return
-        dt = torch.float32 if npdt is np.float32 else torch.float64
+        lo, hi = self._inward(npdt)
         for j in begin + np.nonzero(pending.any(0))[0]:
             rows = np.nonzero(~ok & hits.reach[:, j])[0]
             if not len(rows):
                 continue
             Tj = T[rows]
             w = selfmotion.walk_compiled(self.scenario.spheres, hits.q[rows, j], Tj)
-            cand = self.scenario.inside_limits(torch.from_numpy(w).to(dt)).double().numpy()
+            cand = np.minimum(np.maximum(w.astype(npdt), lo), hi).astype(np.float64)
             got, passed, _ = self.plan.answer(cand[:, None], Tj, npdt, True,
                                               self._span(len(rows), 0, 1))
             passed[passed] = self.free(got[passed], Tj[passed])
             Q[rows[passed]], ok[rows[passed]] = got[passed], True
+
+    def _inward(self, npdt) -> tuple[np.ndarray, np.ndarray]:
+        """The output limits as :meth:`Scenario.inside_limits
+        <robkinet.scenarios.Scenario.inside_limits>` clamps into them in ``npdt`` (made once)."""
+        got = self._limits.get(npdt)
+        if got is None:
+            dt = torch.float32 if npdt is np.float32 else torch.float64
+            ends = torch.full((2, self.scenario.out_dim), torch.inf, dtype=dt)
+            ends[0] = -torch.inf
+            got = self._limits[npdt] = tuple(self.scenario.inside_limits(ends).numpy())
+        return got
 
     def _clear(self, hits: _Hits, T, npdt, Q, ok) -> None:
         """In place: for each target not ``ok``, the refinements of its heads that reach the pose
