@@ -6,20 +6,30 @@ broad phase, then the narrow phase of the pairs it keeps, the whole batch in one
 target's candidates come in the kernels' order (:func:`~robkinet.kinematics.kernels.answer_batch`:
 the heads ranked best first and refined, then the random restarts); the kernels stop at the
 first that reaches the pose, the route checks it for collisions and, where it collides,
-resumes the kernels after it. In the order of :meth:`Sampler.sample
-<robkinet.methods.Sampler.sample>`:
+keeps that refinement (:class:`_Hits`) and resumes the kernels after it. In the order of
+:meth:`Sampler.sample <robkinet.methods.Sampler.sample>`:
 
 1. the best head, refined (kept as proposed where it passes and its refinement does not);
 2. the other heads, refined, best first;
-3. the random restarts, refined;
-4. for a target every candidate missed: the refinements of its heads that reached the pose
+3. with a sphere model of a 7-joint arm (:func:`robkinet.refine.walks_self_motion`): the
+   heads' refinements that reached the pose and collide, best first, each walked along the
+   arm's self-motion (:func:`robkinet.collision.selfmotion.walk`, in its numba kernel), refined
+   and checked;
+4. the random restarts, refined;
+5. likewise the walks of the restarts' refinements that reached the pose, in their order;
+6. for a target every candidate missed: the refinements of its heads that reached the pose
    (and collide) refined again collision-aware, every such head of every such target in one
    call, the best-ranked head's that passes kept (:func:`robkinet.refine.refine_clear_first`,
    in torch: it needs coal's distances and their gradients).
 
-The answers and ``ok`` are the ordinary path's (``tests/test_collision_route.py``), except
-for a target nothing answers: its answer is the best head's refinement, or (where that misses
-the pose and the head as proposed reaches it but collides) the head as proposed.
+Each target keeps its first candidate in that order that passes the whole check. The answers
+and ``ok`` are the ordinary path's (``tests/test_collision_route.py``), except for a target
+nothing answers: its answer is the best head's refinement, or (where that misses the pose and
+the head as proposed reaches it but collides) the head as proposed.
+
+On the 1,000 held-out panda-shelf targets (scratch, 1 thread): the best head's refinement
+collides for 245 of them, 89 after the other heads, the head walks answer 68 of those, the
+restarts and their walks the other 21; none reaches step 6.
 """
 
 from __future__ import annotations
