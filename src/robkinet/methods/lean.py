@@ -138,7 +138,7 @@ class _Unsupported(Exception):
 
 
 class Plan:
-    """One sampler's network, head, check and refinement in numpy and kernel form.
+    """One sampler's network, head, check and refinement as the kernels' arguments.
 
     Built by :func:`plan`; :meth:`sample` answers one target or returns ``None`` (then the
     caller takes the ordinary path). The weights are views of the network's parameters, so
@@ -289,7 +289,7 @@ class Plan:
         # -- one target in one kernel call (kernels.sample_one): the proposal's constants, the
         # packed chains and the check's and the refinement's
         G, Ga = kernels.pack_chain(self.chain), kernels.pack_chain(arm[0])
-        self._one = {t: (*self._propose_args[t], self.heads, self.starts(t)) for t in _FLOATS}
+        self._one = {t: (*self._propose_args[t], self.heads) for t in _FLOATS}
         self._one_rest = {t: (*self.inward64[t], G, Ga, self.base_ur, *arm[1:],
                               *self.check_consts[5:], *self.lm_consts) for t in _FLOATS}
 
@@ -309,8 +309,8 @@ class Plan:
         Q = np.empty((1, self.out_dim), dtype=npdt)
         ok = np.empty(1, dtype=np.bool_)
         which = np.empty(1, dtype=np.int64)
-        self.k.sample_one(np.ascontiguousarray(a[0]), *self._one[npdt], bool(refine),
-                          *self._one_rest[npdt], Q, ok, which)
+        self.k.sample_one(np.ascontiguousarray(a[0]), *self._one[npdt], self.starts(npdt),
+                          bool(refine), *self._one_rest[npdt], Q, ok, which)
         calls["lean"] += 1
         if refine:
             calls["restarts"] += int(which[0] >= self.heads or not ok[0])

@@ -52,7 +52,7 @@ class NetworkSampler(Sampler):
 
     def _sample_fast(self, targets, refine):
         """The fast path (:mod:`robkinet.methods.lean`) where it applies: one CPU target
-        entirely in numpy and the kernels; a batch validated by a kernel where it plainly
+        in one kernel call; a batch validated by a kernel where it plainly
         passes, else by the torch path (the same errors), its features and the network's body
         in torch, the head, the ranking, the refinement and the checks in the kernels (split
         over torch's thread count, each part on one thread);
