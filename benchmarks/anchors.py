@@ -334,12 +334,14 @@ def solvers(scn, sampler, arm: Arm, seed: int) -> tuple[dict[str, Solve], dict[s
 def measure(name: str, solve: Solve, scn, T: torch.Tensor, batch: int, threads: int) -> Row:
     chunks = T.split(batch)
     solve(chunks[0][:1], threads)  # warm-up
-    times, ok = [], []
+    times, answers = [], []
     for _ in range(REPEATS):
         t0 = time.perf_counter()
-        q = torch.cat([solve(c, threads) for c in chunks])
+        answers.append(torch.cat([solve(c, threads) for c in chunks]))
         times.append(time.perf_counter() - t0)
-        ok.append(scn.check(equivalent_inside(scn, q.double()), T.double()).ok)
+    # checked after the passes: the check's torch operations on more than one thread leave
+    # libgomp's workers spinning for milliseconds, which would take a core from the next pass
+    ok = [scn.check(equivalent_inside(scn, q.double()), T.double()).ok for q in answers]
     n = len(T)
     success = float(torch.cat(ok).double().mean())
     median = statistics.median(times)

@@ -18,6 +18,12 @@ alternating, e.g. (``/tmp/old`` a checkout of the older commit)::
         PYTHONPATH=$P OMP_NUM_THREADS=2 python benchmarks/thread_scaling.py --names kinova ur5 z1
     done; done
 
+``--between`` runs a parallel torch operation on the calling thread before every timed call
+(a sum over 2e6 floats), as a pipeline doing other torch work between calls would: afterwards
+libgomp's idle workers spin for milliseconds (its ``GOMP_SPINCOUNT``, unless
+``OMP_WAIT_POLICY=PASSIVE``) and take a core from the batch's second part. Run it with and
+without ``GOMP_SPINCOUNT=10000`` in the environment to see what that costs.
+
 Run it on a quiet machine (the load average is printed).
 """
 
@@ -38,9 +44,15 @@ def main() -> None:
     ap.add_argument("--names", nargs="+", default=["kinova", "ur5", "z1"])
     ap.add_argument("--targets", type=int, default=1000)
     ap.add_argument("--reps", type=int, default=25)
+    ap.add_argument("--between", action="store_true",
+                    help="a parallel torch operation on the calling thread before every call")
     args = ap.parse_args()
+    other = torch.ones(2_000_000)
     print(f"robkinet from {os.path.dirname(rk.__file__)}; load average {os.getloadavg()[0]:.2f}; "
-          f"{args.targets} targets, sample(T, refine=True), ms per call")
+          f"{args.targets} targets, sample(T, refine=True), ms per call"
+          + ("; a parallel torch operation before each call" if args.between else "")
+          + "".join(f"; {v}={os.environ[v]}" for v in ("GOMP_SPINCOUNT", "OMP_WAIT_POLICY")
+                    if v in os.environ))
     for name in args.names:
         s = rk.pretrained(name)
         T = s.scenario.sample_targets(args.targets, seed=123, dtype=torch.float64)
@@ -57,6 +69,8 @@ def main() -> None:
         for _ in range(args.reps):
             for threads in (1, 2):
                 torch.set_num_threads(threads)
+                if args.between:
+                    other.sum()
                 t0 = time.perf_counter()
                 s.sample(T, refine=True)
                 wall[threads].append(time.perf_counter() - t0)
