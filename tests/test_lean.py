@@ -541,6 +541,24 @@ def test_kernels_cache_in_a_temporary_folder_where_no_other_place_is_writable():
     assert kind == "FunctionCache" and "robkinet-numba" in folder
 
 
+def test_a_balanced_batch_is_cut_in_shrinking_chunks_that_cover_it_once_in_order():
+    """lean._chunks (guided scheduling of a batch's answers over its threads): consecutive
+    ranges covering [0, n) exactly once, none below MIN_CHUNK but the last, none growing, the
+    first a 1 / (2 threads) share; then None for every later ask."""
+    for n, threads in ((1000, 2), (71, 2), (64, 4), (5000, 3), (9, 2)):
+        take = lean._chunks(n, threads)
+        parts = []
+        while (part := next(take)) is not None:
+            parts.append(part)
+        assert next(take) is None and next(take) is None
+        assert parts[0][0] == 0 and parts[-1][1] == n
+        assert all(a[1] == b[0] for a, b in zip(parts, parts[1:]))
+        sizes = [b - a for a, b in parts]
+        assert all(s >= lean.MIN_CHUNK for s in sizes[:-1]) and min(sizes) > 0
+        assert sizes == sorted(sizes, reverse=True)
+        assert sizes[0] == max(lean.MIN_CHUNK, -(-n // (2 * threads))) or sizes[0] == n
+
+
 @pytest.mark.parametrize("name", FAST)
 def test_a_batch_goes_through_the_kernels_with_the_torch_paths_answers_on_any_thread_count(
         name, samplers):
