@@ -19,12 +19,17 @@ Solvers, on the same held-out targets (``panda-shelf``'s, seed ``HELD_OUT_SEED``
 
 Every answer is then judged by the same ``scn.check`` in float64 (untimed). Time per target =
 the solver's wall time over the block / targets (batch 1: also the median and p95 of the calls).
-"x ik_LM" = ik_LM's time per target / robkinet's, in the same block, on the same targets.
+Each block runs ``--repeats`` times (default 3), ik_LM and robkinet alternating, so that the
+machine's slow minutes fall on both; the table gives the median run's time per target (one
+batch of 1,000 takes ~0.1 s: a single run of it moves by tens of percent with the machine's
+noise), success and ik_LM's calls averaged over the runs (ik_LM's restarts are random; robkinet
+answers the same every run). "x ik_LM" = ik_LM's time per target / robkinet's, in the same
+block, on the same targets.
 The machine's load average is printed before and after (quiet: below 1 + a quarter of the
 cores, i.e. little beyond this run itself).
 
-    OMP_NUM_THREADS=1 python benchmarks/collision_anchor.py --targets 1000 --batch1 200 \\
-        --out results/benchmarks/collision_anchor.md
+    OMP_NUM_THREADS=1 python benchmarks/collision_anchor.py --targets 1000 --batch 1000 \\
+        --batch1 200 --out results/benchmarks/collision_anchor.md
 """
 
 from __future__ import annotations
@@ -74,13 +79,24 @@ def _load() -> str:
 
 def _row(solver, batch, n, seconds, ok, calls=None, per_call=None) -> dict:
     row = {"solver": solver, "batch": batch, "targets": n, "success": float(ok.double().mean()),
-           "us": 1e6 * seconds / n}
-    if per_call is not None:
-        row["p50_us"] = 1e6 * statistics.median(per_call)
-        row["p95_us"] = 1e6 * float(np.percentile(per_call, 95))
+           "us": 1e6 * seconds / n, "per_call": per_call}
     if calls is not None:
         row["calls"] = float(np.mean(calls))
     return row
+
+
+def _combined(rows: list[dict]) -> dict:
+    """One row from the repeats of a block: the median time per target, success and ik_LM
+    calls averaged over the repeats, p50 and p95 over every repeat's calls (batch 1)."""
+    out = dict(rows[0], us=statistics.median(r["us"] for r in rows),
+               success=float(np.mean([r["success"] for r in rows])), repeats=len(rows))
+    if "calls" in out:
+        out["calls"] = float(np.mean([r["calls"] for r in rows]))
+    if rows[0]["per_call"] is not None:
+        calls = [c for r in rows for c in r["per_call"]]
+        out["p50_us"] = 1e6 * statistics.median(calls)
+        out["p95_us"] = 1e6 * float(np.percentile(calls, 95))
+    return out
 
 
 def robkinet_block(sampler, T: torch.Tensor, batch: int) -> dict:
@@ -133,6 +149,8 @@ def main() -> None:
     p.add_argument("--batch", type=int, default=1000, help="robkinet's batch in the batched block")
     p.add_argument("--batch1", type=int, default=200, help="targets of the batch-1 block (the first of them)")
     p.add_argument("--attempts", type=int, default=ATTEMPTS, help="ik_LM calls per target at most")
+    p.add_argument("--repeats", type=int, default=3,
+                   help="runs of each block, ik_LM and robkinet alternating; the median is reported")
     p.add_argument("--out", help="also write the table here")
     args = p.parse_args()
     torch.set_num_threads(1)
@@ -149,15 +167,20 @@ def main() -> None:
     before = _load()
     rows = []
     T1 = T[: args.batch1]
-    rows.append(ik_lm_block(solve, scn, T1, 1))
-    rows.append(robkinet_block(sampler, T1, 1))
-    rows.append(ik_lm_block(solve, scn, T, args.batch))
-    rows.append(robkinet_block(sampler, T, args.batch))
+    for targets, batch in ((T1, 1), (T, args.batch)):
+        lm, rk_ = [], []
+        for _ in range(args.repeats):  # alternating, so that a slow minute hits both
+            lm.append(ik_lm_block(solve, scn, targets, batch))
+            rk_.append(robkinet_block(sampler, targets, batch))
+        rows += [_combined(lm), _combined(rk_)]
     header = (f"panda-shelf, held-out targets (seed {HELD_OUT_SEED}), 1 thread (torch and "
               f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}); success = scn.check "
               f"(1 mm, 1 deg, limits, no collision: Pinocchio + coal) of every answer\n\n"
               f"ik_LM: {LM}, up to {args.attempts} calls a target, each success kept only if "
               f"collision-free by the same checker; it has no batched API (a batch is a loop)\n\n"
+              f"each block run {args.repeats} times, ik_LM and robkinet alternating: us/target is "
+              f"the median of the runs, success and ik_LM calls their mean, p50 and p95 over "
+              f"every run's calls\n\n"
               f"FK agreement rtb vs robkinet: {fk_err['roboticstoolbox']:.1e}\n\n"
               f"before: {before}\n\nafter: {_load()}")
     table = _markdown(rows, header)
