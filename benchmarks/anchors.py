@@ -333,14 +333,17 @@ def solvers(scn, sampler, arm: Arm, seed: int) -> tuple[dict[str, Solve], dict[s
 
 def measure(name: str, solve: Solve, scn, T: torch.Tensor, batch: int, threads: int) -> Row:
     chunks = T.split(batch)
+    # torch operations on more than one thread (the last row's check) leave libgomp's idle
+    # workers spinning for ~10 ms, taking a core: wait them out, so that every row starts as a
+    # loop of calls would (benchmarks/thread_scaling.py --between measures what they cost)
+    time.sleep(0.05)
     solve(chunks[0][:1], threads)  # warm-up
     times, answers = [], []
     for _ in range(REPEATS):
         t0 = time.perf_counter()
         answers.append(torch.cat([solve(c, threads) for c in chunks]))
         times.append(time.perf_counter() - t0)
-    # checked after the passes: the check's torch operations on more than one thread leave
-    # libgomp's workers spinning for milliseconds, which would take a core from the next pass
+    # checked after the passes, which it would slow down in the same way
     ok = [scn.check(equivalent_inside(scn, q.double()), T.double()).ok for q in answers]
     n = len(T)
     success = float(torch.cat(ok).double().mean())
@@ -390,7 +393,9 @@ def header(args, arm: Arm, scn, fk_err: dict[str, float], n: int) -> list[str]:
         f"||log6|| < {CLIK['eps']:g}; one call per target",
         f"- pytorch-kinematics PseudoInverseIK: float32 chain, batched, retries "
         f"{PK['num_retries']}, <= {PK['max_iterations']} iterations, its tolerances 1 mm / 1 deg",
-        f"- timing: {REPEATS} passes over all targets after one warm-up call; us/target min / "
+        f"- timing: {REPEATS} passes over all targets after a 50 ms pause (libgomp's workers "
+        "stop spinning after the last row's torch check) and one warm-up call, answers checked "
+        "after the passes; us/target min / "
         "median of the passes; success over the passes; solutions/s = success x targets / median "
         "pass; x ik_LM = solutions/s over ik_LM's in the same block; with 2 threads robkinet "
         "uses torch's and its kernels' threads, the one-target solvers (ik_LM, ik_NR, CLIK) run on one "
