@@ -89,6 +89,8 @@ PK = {"num_retries": 10, "max_iterations": 50, "pos_tolerance": 1e-3, "rot_toler
 REPEATS = 3
 #: one-target solvers timed on one thread only (their rows at more threads would repeat it)
 SERIAL_ONLY = ("rtb ik_NR (C++)", "pinocchio CLIK")
+#: seconds of untimed calls before each row's timed passes
+WARM_UP_S = 0.3
 FK_TOL = {"float64": 1e-9, "float32": 1e-5}
 
 #: targets (b, 4, 4) float64, threads -> q (b, dof) in robkinet's order
@@ -333,11 +335,17 @@ def solvers(scn, sampler, arm: Arm, seed: int) -> tuple[dict[str, Solve], dict[s
 
 def measure(name: str, solve: Solve, scn, T: torch.Tensor, batch: int, threads: int) -> Row:
     chunks = T.split(batch)
-    # torch operations on more than one thread (the last row's check) leave libgomp's idle
-    # workers spinning for ~10 ms, taking a core: wait them out, so that every row starts as a
-    # loop of calls would (benchmarks/thread_scaling.py --between measures what they cost)
-    time.sleep(0.05)
-    solve(chunks[0][:1], threads)  # warm-up
+    # warm-up: at least WARM_UP_S of calls (at least one), so that every row starts as a loop
+    # of calls runs: kernels loaded, this VM's cores out of idle (a core that idled for 0.5 s ran
+    # a 1,000-target call 1.5x slower for the next ~0.1 s: the second core idles through every
+    # one-thread row), and libgomp's workers done spinning after the last row's torch check
+    # (~10 ms, taking a core; benchmarks/thread_scaling.py --between measures what they cost)
+    end, i = time.perf_counter() + WARM_UP_S, 0
+    while True:
+        solve(chunks[i % len(chunks)], threads)
+        i += 1
+        if time.perf_counter() >= end:
+            break
     times, answers = [], []
     for _ in range(REPEATS):
         t0 = time.perf_counter()
@@ -393,9 +401,9 @@ def header(args, arm: Arm, scn, fk_err: dict[str, float], n: int) -> list[str]:
         f"||log6|| < {CLIK['eps']:g}; one call per target",
         f"- pytorch-kinematics PseudoInverseIK: float32 chain, batched, retries "
         f"{PK['num_retries']}, <= {PK['max_iterations']} iterations, its tolerances 1 mm / 1 deg",
-        f"- timing: {REPEATS} passes over all targets after a 50 ms pause (libgomp's workers "
-        "stop spinning after the last row's torch check) and one warm-up call, answers checked "
-        "after the passes; us/target min / "
+        f"- timing: {REPEATS} passes over all targets after >= {WARM_UP_S} s of untimed calls "
+        "(the cores out of idle, libgomp's workers done spinning after the last row's torch "
+        "check), answers checked after the passes; us/target min / "
         "median of the passes; success over the passes; solutions/s = success x targets / median "
         "pass; x ik_LM = solutions/s over ik_LM's in the same block; with 2 threads robkinet "
         "uses torch's and its kernels' threads, the one-target solvers (ik_LM, ik_NR, CLIK) run on one "
