@@ -363,10 +363,9 @@ class Plan:
             return None
         return a
 
-    def propose_batch(self, targets: torch.Tensor) -> torch.Tensor | None:
+    def propose_batch(self, targets: torch.Tensor) -> torch.Tensor:
         """``NetworkSampler.propose_many(targets, heads)`` for validated CPU ``targets (n, 4,
-        4)``: every head's answer ``(n, heads, out_dim)`` in the targets' dtype, or ``None``
-        where the head has constants the kernel does not take (torch's head then). Split like
+        4)``: every head's answer ``(n, heads, out_dim)`` in the targets' dtype. Split like
         :meth:`answer` (a large batch over ``torch.get_num_threads()`` threads, each part on
         one): the features and the network's body in torch, the head and the clamp into the
         limits in :func:`~robkinet.kinematics.kernels.heads_batch` (the torch head's values to

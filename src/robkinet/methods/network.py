@@ -100,9 +100,8 @@ class NetworkSampler(Sampler):
         # that every route proposes alike (sample's answer is sample_many's first, bit for bit)
         plan = (self._plan() if targets.is_cpu and len(targets) and not torch.is_grad_enabled()
                 and targets.dtype in (torch.float32, torch.float64) else None)
-        cand = plan.propose_batch(targets) if plan is not None else None
-        if cand is not None:
-            return cand
+        if plan is not None:
+            return plan.propose_batch(targets)
         work = next(self.net.parameters()).dtype
         # validated input: the features' own check_poses would repeat sample()'s
         out = self.net(self.scenario.features_unchecked(targets).to(work))
