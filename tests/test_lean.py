@@ -552,7 +552,7 @@ def test_a_balanced_batch_is_cut_in_shrinking_chunks_that_cover_it_once_in_order
             parts.append(part)
         assert next(take) is None and next(take) is None
         assert parts[0][0] == 0 and parts[-1][1] == n
-        assert all(a[1] == b[0] for a, b in zip(parts, parts[1:]))
+        assert all(a[1] == b[0] for a, b in zip(parts[:-1], parts[1:], strict=True))
         sizes = [b - a for a, b in parts]
         assert all(s >= lean.MIN_CHUNK for s in sizes[:-1]) and min(sizes) > 0
         assert sizes == sorted(sizes, reverse=True)

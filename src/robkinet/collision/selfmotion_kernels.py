@@ -183,11 +183,11 @@ def _min_distance(R, t, frame, centre, radius, pi, pj, kind, oR, ot, osize, firs
         for a in range(3):
             C[s, a] = (R[f, a, 0] * centre[s, 0] + R[f, a, 1] * centre[s, 1]
                        + R[f, a, 2] * centre[s, 2] + t[f, a])
-    for l in range(lframe.shape[0]):
-        f = lframe[l]
+    for li in range(lframe.shape[0]):
+        f = lframe[li]
         for a in range(3):
-            B[l, a] = (R[f, a, 0] * lcentre[l, 0] + R[f, a, 1] * lcentre[l, 1]
-                       + R[f, a, 2] * lcentre[l, 2] + t[f, a])
+            B[li, a] = (R[f, a, 0] * lcentre[li, 0] + R[f, a, 1] * lcentre[li, 1]
+                       + R[f, a, 2] * lcentre[li, 2] + t[f, a])
     best = np.inf
     for o in range(kind.shape[0]):
         ko, s0, s1, s2 = kind[o], osize[o, 0], osize[o, 1], osize[o, 2]
@@ -195,14 +195,14 @@ def _min_distance(R, t, frame, centre, radius, pi, pj, kind, oR, ot, osize, firs
         r10, r11, r12 = oR[o, 1, 0], oR[o, 1, 1], oR[o, 1, 2]
         r20, r21, r22 = oR[o, 2, 0], oR[o, 2, 1], oR[o, 2, 2]
         t0, t1, t2 = ot[o, 0], ot[o, 1], ot[o, 2]
-        for l in range(lframe.shape[0]):
-            u0, u1, u2 = B[l, 0] - t0, B[l, 1] - t1, B[l, 2] - t2
+        for li in range(lframe.shape[0]):
+            u0, u1, u2 = B[li, 0] - t0, B[li, 1] - t1, B[li, 2] - t2
             x = u0 * r00 + u1 * r10 + u2 * r20
             y = u0 * r01 + u1 * r11 + u2 * r21
             z = u0 * r02 + u1 * r12 + u2 * r22
-            if _sdf(ko, x, y, z, s0, s1, s2) - lradius[l] >= best:
+            if _sdf(ko, x, y, z, s0, s1, s2) - lradius[li] >= best:
                 continue
-            for s in range(first[l], first[l + 1]):
+            for s in range(first[li], first[li + 1]):
                 u0, u1, u2 = C[s, 0] - t0, C[s, 1] - t1, C[s, 2] - t2
                 x = u0 * r00 + u1 * r10 + u2 * r20
                 y = u0 * r01 + u1 * r11 + u2 * r21
