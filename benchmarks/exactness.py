@@ -1,9 +1,11 @@
 """Exactness of ``sample(refine=True)``: share of fresh held-out targets (seeds ``HELD_OUT_SEED +
 11, 12, 13`` by default) whose answer passes the scenario's float64 check, per shipped sampler;
 float64 targets in, float64 answers out. Beside it, the raw network's (``sample(T)``) success
-and the mean position / rotation errors of both answers.
+and the mean position / rotation errors of both answers. ``--runs`` judges run directories
+written by ``robkinet train`` the same way (e.g. the default URDF recipe's runs).
 
     OMP_NUM_THREADS=1 python benchmarks/exactness.py --names panda ur5 --targets 2000
+    OMP_NUM_THREADS=1 python benchmarks/exactness.py --runs runs/default/panda
 """
 
 from __future__ import annotations
@@ -21,7 +23,10 @@ from robkinet.scenarios import HELD_OUT_SEED
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--names", nargs="+", default=list(PRETRAINED_NAMES))
+    p.add_argument("--names", nargs="+", default=None,
+                   help="shipped samplers (default: all, unless --runs is given)")
+    p.add_argument("--runs", nargs="+", default=[],
+                   help="run directories written by `robkinet train` (their final weights)")
     p.add_argument("--targets", type=int, default=2000)
     p.add_argument("--seeds", type=int, nargs="+", default=[HELD_OUT_SEED + k for k in (11, 12, 13)])
     p.add_argument("--threads", type=int, default=1)
@@ -29,8 +34,9 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     print(f"{args.targets} float64 targets per seed; sample(refine=True); 1 mm, 1 deg, limits "
           "(and no collision where the scenario has a collision model), checked in float64")
-    for name in args.names:
-        s = rk.pretrained(name)
+    names = args.names if args.names is not None else ([] if args.runs else list(PRETRAINED_NAMES))
+    for name, load in [*((n, rk.pretrained) for n in names), *((r, rk.load_run) for r in args.runs)]:
+        s = load(name)
         for seed in args.seeds:
             T = s.scenario.sample_targets(args.targets, seed=seed, dtype=torch.float64)
             raw = _judged(s, T, refine=False)[0]
