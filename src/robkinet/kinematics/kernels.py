@@ -438,10 +438,10 @@ def heads_batch(raw, first, last, gather, n_ang, squash, shift, shift_mid, b_mid
 
 
 # -- one target: the features, the network and its head, then the answer (lean.Plan.sample) -----
-#: the network body's activations after a layer (``dims[l, 3]``)
+#: the network body's activation after layer ``l`` (``acts[l]``)
 ACT_NONE, ACT_SILU, ACT_RELU, ACT_TANH = 0, 1, 2, 3
-#: the features (``fkind``): a pose's :func:`~robkinet.scenarios.pose_features`, the planar
-#: arm's polar and xy features
+#: the features (``fkind``): a pose's (the position centred and scaled, the rotation's x and z
+#: columns), the planar arm's polar and xy encodings
 FEAT_POSE, FEAT_POLAR, FEAT_XY = 0, 1, 2
 
 
@@ -461,7 +461,8 @@ def _features_one(a, fkind, feat, f32):
     """``Scenario.features_unchecked`` of the target ``a (4, 4)`` in its dtype, as float32:
     ``feat`` (in ``a``'s dtype) the pose features' centre and scale ``[c (3), s (3)]``, or the
     planar features' ``[far · reach, reach, 1, 0, 1e-9, 1e-12]``; the same operations, one by
-    one, as :meth:`robkinet.methods.lean.Plan.features` (``f32``: ``a`` is float32)."""
+    one, as the scenarios' torch features (:meth:`~robkinet.scenarios.Planar2.features_unchecked`
+    among them; ``f32``: ``a`` is float32)."""
     if fkind == FEAT_POSE:
         x = np.empty(9, dtype=np.float32)
         for r in range(3):
