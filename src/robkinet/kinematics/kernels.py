@@ -1199,7 +1199,7 @@ def _refined(c, res_row, T, base_ur, f32, in_lo, in_hi, G, Ga, arm_lo, arm_hi, d
 
 
 @_jit(nogil=True)
-def answer_batch(C, T, starts, first, last, span, base_ur, refine, f32, in_lo, in_hi, chain, arm,
+def answer_batch(C, T, starts, first, last, span, refine, f32, in_lo, in_hi, G, Ga, base_ur,
                  arm_lo, arm_hi, dh, mount, lo, hi, region, ptol, rtol, w, branch_weight, c_lo,
                  c_hi, turn, rotation, iterations, damping, lm_ptol, lm_rtol, restart_iterations,
                  Q, ok, which):
@@ -1214,12 +1214,10 @@ def answer_batch(C, T, starts, first, last, span, base_ur, refine, f32, in_lo, i
     ``span[i, 0] <= k < span[i, 1]`` that passes the check is kept: ``Q[i]``, ``ok[i]`` and
     ``which[i] = k``; where none passes, ``which[i] = -1`` and ``Q[i]`` is the best head's
     refinement (with ``refine`` and ``span[i, 0] == 0``) or the best head as proposed. (A
-    caller resumes a target after candidate ``k`` with ``span[i, 0] = k + 1``.) Releases the
-    GIL: threads may run disjoint ranges; every scratch array is made once per call."""
-    G = _pack(chain[0], chain[1], chain[2], chain[3], chain[4], chain[5], chain[6], chain[7],
-              chain[8])
-    Ga = _pack(arm[0], arm[1], arm[2], arm[3], arm[4], arm[5], arm[6], arm[7], arm[8])
-    scratch = _answer_scratch(C.shape[1], C.shape[2], starts.shape[0], base_ur, chain[0].shape[0])
+    caller resumes a target after candidate ``k`` with ``span[i, 0] = k + 1``.) ``G``, ``Ga``:
+    the chain and the mounted arm's chain packed (:func:`pack_chain`). Releases the GIL: threads
+    may run disjoint ranges; every scratch array is made once per call."""
+    scratch = _answer_scratch(C.shape[1], C.shape[2], starts.shape[0], base_ur, G.shape[0] - 1)
     for i in range(first, last):
         _answer_target(C, T, starts, i, span[i, 0], span[i, 1], base_ur, refine, f32, in_lo,
                        in_hi, G, Ga, arm_lo, arm_hi, dh, mount, lo, hi, region, ptol, rtol, w,

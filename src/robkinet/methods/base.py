@@ -39,6 +39,12 @@ def restart_starts(scenario: Scenario, round_: int, like: torch.Tensor) -> torch
     return scenario.sample_configs(RESTARTS, g, like=like)
 
 
+def every_restart_start(scenario: Scenario, like: torch.Tensor) -> torch.Tensor:
+    """Every restart round's starts, round after round (:func:`restart_starts`), ``(RESTART_ROUNDS
+    * RESTARTS, out_dim)`` in ``like``'s dtype and device."""
+    return torch.cat([restart_starts(scenario, r, like) for r in range(RESTART_ROUNDS)])
+
+
 class Sampler(ABC):
     """A configuration sampler for one scenario.
 
@@ -341,7 +347,7 @@ class Sampler(ABC):
         """Every restart's refinement (:meth:`_refine_from_restarts`' starts, round after round)
         for ``targets (m, 4, 4)``: ``(q (m, RESTART_ROUNDS * RESTARTS, out_dim), reach)``."""
         like = targets.new_empty((0, self.scenario.out_dim))
-        starts = torch.cat([restart_starts(self.scenario, r, like) for r in range(RESTART_ROUNDS)])
+        starts = every_restart_start(self.scenario, like)
         m, (r, d) = len(targets), starts.shape
         T = targets.repeat_interleave(r, dim=0)  # restart j of target i at row i * r + j
         q = refinement.refine(self.scenario, starts.repeat(m, 1), T, iterations=RESTART_ITERATIONS)

@@ -67,7 +67,6 @@ class CollisionRoute:
         self.whole = type(self.scenario).full_configuration is Scenario.full_configuration
         self.clear = refinement.collision_aware(self.scenario)
         self.walk = self.whole and refinement.walks_self_motion(self.scenario)
-        self._limits: dict = {}
         if self.walk:  # load the walk's kernel now (~0.6 s), not in the first call that walks
             selfmotion.walk_compiled(self.scenario.spheres, np.zeros((1, 7)), np.eye(4)[None])
 
@@ -147,7 +146,7 @@ class CollisionRoute:
         pending = hits.reach[:, begin:end] & ~ok[:, None]
         if not pending.any():
             return
-        lo, hi = self._inward(npdt)
+        lo, hi = self.plan.inward[npdt]  # the limits as inside_limits clamps into them
         for j in begin + np.nonzero(pending.any(0))[0]:
             rows = np.nonzero(~ok & hits.reach[:, j])[0]
             if not len(rows):
@@ -159,17 +158,6 @@ class CollisionRoute:
                                               self._span(len(rows), 0, 1))
             passed[passed] = self.free(got[passed], Tj[passed])
             Q[rows[passed]], ok[rows[passed]] = got[passed], True
-
-    def _inward(self, npdt) -> tuple[np.ndarray, np.ndarray]:
-        """The output limits as :meth:`Scenario.inside_limits
-        <robkinet.scenarios.Scenario.inside_limits>` clamps into them in ``npdt`` (made once)."""
-        got = self._limits.get(npdt)
-        if got is None:
-            dt = torch.float32 if npdt is np.float32 else torch.float64
-            ends = torch.full((2, self.scenario.out_dim), torch.inf, dtype=dt)
-            ends[0] = -torch.inf
-            got = self._limits[npdt] = tuple(self.scenario.inside_limits(ends).numpy())
-        return got
 
     def _clear(self, hits: _Hits, T, npdt, Q, ok) -> None:
         """In place: for each target not ``ok``, the refinements of its heads that reach the pose

@@ -281,17 +281,14 @@ class Plan:
                              self.branch_w)
         self.lm_consts = (self.c_lo, self.c_hi, self.turn, self.rot, *self.lm_options,
                           RESTART_ITERATIONS)
-        # answer_batch's arguments after the span, before the outputs, per (dtype, refine)
-        self._fixed = {(npdt, r): (self.base_ur, r, npdt is np.float32, *self.inward64[npdt],
-                                   self.chain, *self.check_consts, *self.lm_consts)
-                       for npdt in (np.float32, np.float64) for r in (False, True)}
-        self._span1 = {}  # one target's span over all candidates, by their number
-        # -- one target in one kernel call (kernels.sample_one): the proposal's constants, the
-        # packed chains and the check's and the refinement's
+        # the answer's arguments after the refine flag (kernels.answer_batch, after its f32
+        # flag, and kernels.sample_one), before the outputs, per answers' dtype: the limits, the
+        # chains packed once, the check's and the refinement's constants
         G, Ga = kernels.pack_chain(self.chain), kernels.pack_chain(arm[0])
+        self._answer_args = {t: (*self.inward64[t], G, Ga, self.base_ur, *arm[1:],
+                                 *self.check_consts[5:], *self.lm_consts) for t in _FLOATS}
+        # -- one target in one kernel call (kernels.sample_one): the proposal's constants too
         self._one = {t: (*self._propose_args[t], self.heads) for t in _FLOATS}
-        self._one_rest = {t: (*self.inward64[t], G, Ga, self.base_ur, *arm[1:],
-                              *self.check_consts[5:], *self.lm_consts) for t in _FLOATS}
 
     def current(self, net) -> bool:
         """Whether ``net`` is the network this plan was built from, with the same parameter
@@ -310,7 +307,7 @@ class Plan:
         ok = np.empty(1, dtype=np.bool_)
         which = np.empty(1, dtype=np.int64)
         self.k.sample_one(np.ascontiguousarray(a[0]), *self._one[npdt], self.starts(npdt),
-                          bool(refine), *self._one_rest[npdt], Q, ok, which)
+                          bool(refine), *self._answer_args[npdt], Q, ok, which)
         calls["lean"] += 1
         if refine:
             calls["restarts"] += int(which[0] >= self.heads or not ok[0])
@@ -401,17 +398,12 @@ class Plan:
         ok = np.empty(n, dtype=np.bool_)
         which = np.empty(n, dtype=np.int64)
         if span is None:
-            if n == 1:  # read only by the kernel: made once
-                c = self.candidates
-                span = self._span1.get(c)
-                if span is None:
-                    span = self._span1[c] = np.array([[0, c]], dtype=np.int64)
-            else:
-                span = np.empty((n, 2), dtype=np.int64)
-                span[:, 0], span[:, 1] = 0, self.candidates
+            span = np.empty((n, 2), dtype=np.int64)
+            span[:, 0], span[:, 1] = 0, self.candidates
         refine = bool(refine)
         _in_parts(n, self.k.answer_batch, C, T, self.starts(npdt),
-                  rest=(span, *self._fixed[npdt, refine], Q, ok, which), balance=True)
+                  rest=(span, refine, npdt is np.float32, *self._answer_args[npdt], Q, ok, which),
+                  balance=True)
         calls["lean"] += n
         if refine:
             calls["restarts"] += (int(which[0] >= self.heads or not ok[0]) if n == 1 else
@@ -429,14 +421,13 @@ class Plan:
         return torch.from_numpy(order), torch.from_numpy(ok)
 
     def starts(self, npdt) -> np.ndarray:
-        """Every restart round's starts, round after round (:func:`~robkinet.methods.base.restart_starts`), in
+        """Every restart round's starts (:func:`~robkinet.methods.base.every_restart_start`), in
         the answers' dtype (as float64 values): ``(RESTART_ROUNDS * RESTARTS, out_dim)``."""
         key = (npdt, base.RESTART_ROUNDS)
         got = self._starts.get(key)
         if got is None:
             like = torch.from_numpy(np.empty((0, self.out_dim), dtype=npdt))
-            s = torch.cat([base.restart_starts(self.scenario, k, like)
-                           for k in range(base.RESTART_ROUNDS)])
+            s = base.every_restart_start(self.scenario, like)
             got = self._starts[key] = np.ascontiguousarray(s.numpy(), dtype=np.float64)
         return got
 
