@@ -240,3 +240,52 @@ def test_applies_only_to_a_seven_joint_arm_with_a_sphere_model(shelf):
     assert selfmotion.applies(shelf.scenario.spheres)
     assert not selfmotion.applies(None)
     assert not refinement.walks_self_motion(rk.scenario("planar2"))
+
+
+def test_rows_the_spheres_keep_clear_are_free_by_the_exact_check(shelf):
+    """``certainly_free`` is never wrong (random configurations and ones within a centimetre of
+    the shelf: every row it certifies is free by coal), it certifies a good share of the free
+    rows, it is the kernel's distance against ``CERTAIN``, and the route's test is coal's."""
+    from robkinet.collision.spheres import near_obstacles
+
+    scn = shelf.scenario
+    lo, hi = scn.lower.double(), scn.upper.double()
+    g = torch.Generator().manual_seed(5)
+    q = torch.cat([lo + (hi - lo) * torch.rand(2000, 7, generator=g, dtype=torch.float64),
+                   near_obstacles(scn.robot, scn.collision, 300, band=(-0.002, 0.01), seed=4)])
+    Q = q.numpy()
+    sure = selfmotion.certainly_free(scn.spheres, Q)
+    exact = scn.collision.collision_free_unchecked(Q)
+    assert not (sure & ~exact).any()
+    assert sure[2000:].any() and (~sure[2000:]).any()  # near the shelf: both kinds
+    assert 0.4 <= sure[exact].mean() < 1.0
+    assert np.array_equal(sure, scn.spheres.min_distance(q).numpy() >= selfmotion.CERTAIN)
+    route = collision_route.route(shelf._plan())
+    assert route.spheres is scn.spheres
+    T = np.repeat(np.eye(4)[None], len(Q), 0)
+    assert np.array_equal(route.free(Q, T), exact)
+
+
+def test_a_resumed_target_keeps_the_ranking_of_its_first_pass(shelf, targets):
+    """``Plan.answer``'s ``orders``: written by a first pass, read by a resumed one (a target
+    resumed with its own ranking answers as one ranked afresh; with another ranking,
+    differently), and not read for a target that starts at its best head."""
+    plan = shelf._plan()
+    with torch.no_grad():
+        cand = shelf.propose_many(targets, shelf.heads)
+    C = np.ascontiguousarray(cand.numpy())
+    T = np.ascontiguousarray(targets.numpy())
+    n, h = C.shape[:2]
+    orders = np.full((n, h), -1, dtype=np.int64)
+    first = plan.answer(C, T, np.float64, True, None, orders)
+    assert (np.sort(orders, 1) == np.arange(h)).all()
+    span = np.tile(np.array([[1, h]], dtype=np.int64), (n, 1))
+    fresh = plan.answer(C, T, np.float64, True, span)
+    kept = plan.answer(C, T, np.float64, True, span, orders.copy())
+    for a, b in zip(fresh, kept, strict=True):
+        assert np.array_equal(a, b)
+    other = plan.answer(C, T, np.float64, True, span, orders[:, ::-1].copy())
+    assert not np.array_equal(other[0], fresh[0])
+    again = plan.answer(C, T, np.float64, True, None, orders[:, ::-1].copy())  # begins at 0
+    for a, b in zip(first, again, strict=True):
+        assert np.array_equal(a, b)

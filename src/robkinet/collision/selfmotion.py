@@ -39,8 +39,8 @@ import torch
 
 from .spheres import SphereModel
 
-__all__ = ["walk", "walk_compiled", "applies", "kernel_arrays", "STEP", "STEPS", "CORRECTIONS",
-           "DAMPING"]
+__all__ = ["walk", "walk_compiled", "applies", "kernel_arrays", "certainly_free", "STEP", "STEPS",
+           "CORRECTIONS", "DAMPING", "CERTAIN"]
 
 #: joint-space length (rad) of a step along the self-motion
 STEP = 0.4
@@ -50,6 +50,9 @@ STEPS = 5
 CORRECTIONS = 1
 #: damping of those steps' ``J Jᵀ`` (keeps them finite near a singularity)
 DAMPING = 1e-6
+#: the sphere model's clearance (m) that :func:`certainly_free` takes for free by the exact check
+#: (far above coal's GJK tolerance and the kinematics' rounding)
+CERTAIN = 1e-6
 
 
 def applies(model) -> bool:
@@ -124,6 +127,32 @@ def kernel_arrays(model: SphereModel) -> tuple:
 _cache: dict = {}
 
 
+def _arrays(model: SphereModel) -> tuple:
+    key = id(model)
+    got = _cache.get(key)
+    if got is None or got[0] is not model:
+        got = _cache[key] = (model, kernel_arrays(model))
+    return got[1]
+
+
+def certainly_free(model: SphereModel, q):
+    """``q (n, dof)`` float64 numpy → ``(n,)`` bool numpy: where the sphere model keeps every pair
+    (self and scene) at least :data:`CERTAIN` apart, in the numba kernel. The spheres contain the
+    geometry the exact check tests, so such a row is free by it too (``True`` is certain; a
+    ``False`` row may still be free: ask the exact check). ~3 µs a row on panda-shelf, against
+    ~13–20 µs for coal's test (scratch timings, 1 thread)."""
+    import numpy as np
+
+    from . import selfmotion_kernels as k
+
+    a = _arrays(model)
+    out = np.empty(len(q), dtype=bool)
+    if len(q):
+        k.clear_of(np.ascontiguousarray(q, dtype=np.float64), a[0], a[1], a[2], *a[6:], CERTAIN,
+                   out)
+    return out
+
+
 def walk_compiled(model: SphereModel, q0, T):
     """:func:`walk` in the numba kernel: ``q0 (m, 7)``, ``T (m, 4, 4)`` float64 numpy arrays →
     ``(m, 7)`` float64 numpy (needs numba)."""
@@ -131,13 +160,9 @@ def walk_compiled(model: SphereModel, q0, T):
 
     from . import selfmotion_kernels as k
 
-    key = id(model)
-    got = _cache.get(key)
-    if got is None or got[0] is not model:
-        got = _cache[key] = (model, kernel_arrays(model))
     out = np.empty((len(q0), 7))
     if len(q0):
         k.walk_batch(np.ascontiguousarray(q0, dtype=np.float64),
-                     np.ascontiguousarray(T, dtype=np.float64), *got[1],
+                     np.ascontiguousarray(T, dtype=np.float64), *_arrays(model),
                      STEP, STEPS, CORRECTIONS, DAMPING, out)
     return out

@@ -16,7 +16,7 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["walk_batch", "min_distance"]
+__all__ = ["walk_batch", "min_distance", "clear_of"]
 
 _OPTIONS = {"cache": True, "error_model": "numpy"}
 
@@ -167,9 +167,10 @@ def _sdf(kind, x, y, z, s0, s1, s2):
 
 @numba.njit(**_OPTIONS)
 def _min_distance(R, t, frame, centre, radius, pi, pj, kind, oR, ot, osize, first, lframe,
-                  lcentre, lradius, lpair, lpfirst, C, B):
+                  lcentre, lradius, lpair, lpfirst, C, B, bound):
     """The sphere model's smallest signed distance for the frames ``R``, ``t`` (``C (S, 3)``,
-    ``B (L, 3)``: scratch, the sphere centres and the links' bounding-sphere centres).
+    ``B (L, 3)``: scratch, the sphere centres and the links' bounding-sphere centres), or
+    ``bound`` where no pair is closer than ``bound`` (``inf``: always the distance).
 
     A pair's distance is computed only where a lower bound of it is below the smallest so far,
     so the minimum is the same as over every pair: a link against an obstacle is skipped where
@@ -188,7 +189,7 @@ def _min_distance(R, t, frame, centre, radius, pi, pj, kind, oR, ot, osize, firs
         for a in range(3):
             B[li, a] = (R[f, a, 0] * lcentre[li, 0] + R[f, a, 1] * lcentre[li, 1]
                        + R[f, a, 2] * lcentre[li, 2] + t[f, a])
-    best = np.inf
+    best = bound
     for o in range(kind.shape[0]):
         ko, s0, s1, s2 = kind[o], osize[o, 0], osize[o, 1], osize[o, 2]
         r00, r01, r02 = oR[o, 0, 0], oR[o, 0, 1], oR[o, 0, 2]
@@ -241,7 +242,24 @@ def min_distance(Q, off, axes, rev, frame, centre, radius, pi, pj, kind, oR, ot,
     for r in range(Q.shape[0]):
         _frames(Q[r], off, axes, rev, R, t)
         out[r] = _min_distance(R, t, frame, centre, radius, pi, pj, kind, oR, ot, osize, first,
-                               lframe, lcentre, lradius, lpair, lpfirst, C, B)
+                               lframe, lcentre, lradius, lpair, lpfirst, C, B, np.inf)
+
+
+@numba.njit(nogil=True, **_OPTIONS)
+def clear_of(Q, off, axes, rev, frame, centre, radius, pi, pj, kind, oR, ot, osize, first,
+             lframe, lcentre, lradius, lpair, lpfirst, bound, out):
+    """``out (n,)`` bool: whether no pair of the sphere model is closer than ``bound`` at each
+    row of ``Q (n, d)`` (:func:`min_distance`'s arrays; a pair whose lower bound is ``>= bound``
+    is never computed)."""
+    d = Q.shape[1]
+    R = np.empty((d + 1, 3, 3))
+    t = np.empty((d + 1, 3))
+    C = np.empty((centre.shape[0], 3))
+    B = np.empty((lframe.shape[0], 3))
+    for r in range(Q.shape[0]):
+        _frames(Q[r], off, axes, rev, R, t)
+        out[r] = _min_distance(R, t, frame, centre, radius, pi, pj, kind, oR, ot, osize, first,
+                               lframe, lcentre, lradius, lpair, lpfirst, C, B, bound) >= bound
 
 
 @numba.njit(nogil=True, **_OPTIONS)
@@ -314,7 +332,8 @@ def walk_batch(Q0, T, off, axes, rev, tail, lo, hi, frame, centre, radius, pi, p
                         q[way, k] = min(max(q[way, k] - v, lo[k]), hi[k])
                 _frames(q[way], off, axes, rev, R, t)
                 dist = _min_distance(R, t, frame, centre, radius, pi, pj, kind, oR, ot, osize,
-                                     first, lframe, lcentre, lradius, lpair, lpfirst, C, B)
+                                     first, lframe, lcentre, lradius, lpair, lpfirst, C, B,
+                                     np.inf)
                 if dist > score:
                     score = dist
                     for j in range(d):

@@ -556,7 +556,8 @@ def sample_one(a, f32, fkind, feat, Ws, bs, acts, gather, n_ang, squash, shift, 
     _answer_target(C, T, starts, 0, 0, heads + starts.shape[0], base_ur, refine, f32, in_lo,
                    in_hi, G, Ga, arm_lo, arm_hi, dh, mount, lo, hi, region, ptol, rtol, w,
                    branch_weight, c_lo, c_hi, turn, rotation, iterations, damping, lm_ptol,
-                   lm_rtol, restart_iterations, Q64, ok, which, scratch)
+                   lm_rtol, restart_iterations, Q64, ok, which, np.empty((1, heads), np.int64),
+                   scratch)
     for j in range(d):  # (values of Q's dtype)
         Q[0, j] = Q64[0, j]
 
@@ -1202,7 +1203,7 @@ def _refined(c, res_row, T, base_ur, f32, in_lo, in_hi, G, Ga, arm_lo, arm_hi, d
 def answer_batch(C, T, starts, first, last, span, refine, f32, in_lo, in_hi, G, Ga, base_ur,
                  arm_lo, arm_hi, dh, mount, lo, hi, region, ptol, rtol, w, branch_weight, c_lo,
                  c_hi, turn, rotation, iterations, damping, lm_ptol, lm_rtol, restart_iterations,
-                 Q, ok, which):
+                 Q, ok, which, orders):
     """``Sampler.sample(targets, refine=refine)`` for targets ``first … last - 1`` of a batch,
     each on its own: ``C (n, heads, d)`` every head's answer (float64 values of the answers'
     dtype, inside ``in_lo``/``in_hi``), ``T (n, 4, 4)`` the targets.
@@ -1215,14 +1216,17 @@ def answer_batch(C, T, starts, first, last, span, refine, f32, in_lo, in_hi, G, 
     ``which[i] = k``; where none passes, ``which[i] = -1`` and ``Q[i]`` is the best head's
     refinement (with ``refine`` and ``span[i, 0] == 0``) or the best head as proposed. (A
     caller resumes a target after candidate ``k`` with ``span[i, 0] = k + 1``.) ``G``, ``Ga``:
-    the chain and the mounted arm's chain packed (:func:`pack_chain`). Releases the GIL: threads
-    may run disjoint ranges; every scratch array is made once per call."""
+    the chain and the mounted arm's chain packed (:func:`pack_chain`). ``orders (n, heads)``:
+    each target's heads in rank order; a resumed target (``span[i, 0] > 0``) of joints whose
+    row holds its ranking from an earlier call (``orders[i, 0] >= 0``) is not checked and
+    ranked again, every other target's ranking is written there. Releases the GIL: threads may
+    run disjoint ranges; every scratch array is made once per call."""
     scratch = _answer_scratch(C.shape[1], C.shape[2], starts.shape[0], base_ur, G.shape[0] - 1)
     for i in range(first, last):
         _answer_target(C, T, starts, i, span[i, 0], span[i, 1], base_ur, refine, f32, in_lo,
                        in_hi, G, Ga, arm_lo, arm_hi, dh, mount, lo, hi, region, ptol, rtol, w,
                        branch_weight, c_lo, c_hi, turn, rotation, iterations, damping, lm_ptol,
-                       lm_rtol, restart_iterations, Q, ok, which, scratch)
+                       lm_rtol, restart_iterations, Q, ok, which, orders, scratch)
 
 
 @_jit
@@ -1238,7 +1242,7 @@ def _answer_scratch(h, d, n_starts, base_ur, m):
 def _answer_target(C, T, starts, i, begin, end, base_ur, refine, f32, in_lo, in_hi, G, Ga,
                    arm_lo, arm_hi, dh, mount, lo, hi, region, ptol, rtol, w, branch_weight, c_lo,
                    c_hi, turn, rotation, iterations, damping, lm_ptol, lm_rtol,
-                   restart_iterations, Q, ok, which, scratch):
+                   restart_iterations, Q, ok, which, orders, scratch):
     """Target ``i`` of :func:`answer_batch` (candidates ``begin <= k < end``), with the packed
     chains ``G``, ``Ga`` and :func:`_answer_scratch`'s arrays."""
     order, score, ref, res, rs, res1, ws = scratch
@@ -1246,9 +1250,15 @@ def _answer_target(C, T, starts, i, begin, end, base_ur, refine, f32, in_lo, in_
     n_cand = h + starts.shape[0] if refine else 1
     Tt = T[i]
     end = min(end, n_cand)
-    _check_rows(base_ur, C[i], Tt, G, Ga, arm_lo, arm_hi, dh, mount, lo, hi, region, ptol,
-                rtol, w, branch_weight, res, ws, False, _NO_POSE)
-    _scores_order(res, order, score)
+    if begin > 0 and not base_ur and orders[i, 0] >= 0:  # ranked before (res is not read)
+        for j in range(h):
+            order[j] = orders[i, j]
+    else:
+        _check_rows(base_ur, C[i], Tt, G, Ga, arm_lo, arm_hi, dh, mount, lo, hi, region, ptol,
+                    rtol, w, branch_weight, res, ws, False, _NO_POSE)
+        _scores_order(res, order, score)
+        for j in range(h):
+            orders[i, j] = order[j]
     b = order[0]
     passed = False
     _copy_row(C[i, b], Q[i])

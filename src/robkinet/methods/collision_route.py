@@ -41,6 +41,7 @@ import torch
 
 from .. import refine as refinement
 from ..collision import selfmotion
+from ..collision.spheres import SphereModel
 from ..scenarios import Scenario
 from . import lean
 
@@ -67,6 +68,11 @@ class CollisionRoute:
         self.whole = type(self.scenario).full_configuration is Scenario.full_configuration
         self.clear = refinement.collision_aware(self.scenario)
         self.walk = self.whole and refinement.walks_self_motion(self.scenario)
+        # a sphere model of the outputs' robot: rows it keeps clear need no exact test
+        model = getattr(self.scenario, "spheres", None)
+        self.spheres = model if (self.whole and isinstance(model, SphereModel)
+                                 and model.robot is self.scenario.robot
+                                 and self.scenario.out_dim == model.robot.dof) else None
         if self.walk:  # load the walk's kernel now (~0.6 s), not in the first call that walks
             selfmotion.walk_compiled(self.scenario.spheres, np.zeros((1, 7)), np.eye(4)[None])
 
@@ -90,12 +96,20 @@ class CollisionRoute:
         return torch.from_numpy(Q.astype(npdt)), torch.from_numpy(ok)
 
     def free(self, Q: np.ndarray, T: np.ndarray) -> np.ndarray:
-        """``(n,)`` bool: the exact collision test of answers ``Q (n, out_dim)`` to ``T``."""
+        """``(n,)`` bool: the exact collision test of answers ``Q (n, out_dim)`` to ``T``. With a
+        sphere model, the rows it keeps clear (:func:`~robkinet.collision.selfmotion.certainly_free`:
+        its spheres contain the geometry) are free without it; coal tests the others."""
         if not len(Q):
             return np.zeros(0, dtype=bool)
         if not self.whole:
             Q = self.scenario.full_configuration(torch.from_numpy(Q), torch.from_numpy(T)).numpy()
-        return self.scenario.collision.collision_free_unchecked(Q)
+        if self.spheres is None:
+            return self.scenario.collision.collision_free_unchecked(Q)
+        free = selfmotion.certainly_free(self.spheres, Q)
+        rest = np.nonzero(~free)[0]
+        if len(rest):
+            free[rest] = self.scenario.collision.collision_free_unchecked(Q[rest])
+        return free
 
     def _span(self, n: int, begin: int, end: int) -> np.ndarray:
         span = np.empty((n, 2), dtype=np.int64)
@@ -108,7 +122,8 @@ class CollisionRoute:
         out_dim)`` and targets ``T (n, 4, 4)`` (as :meth:`lean.Plan.answer` takes them), every
         answer called ok also collision-free."""
         plan, n = self.plan, len(C)
-        Q, reach, _ = plan.answer(C, T, npdt, refine, self._span(n, 0, 1))
+        orders = np.full(C.shape[:2], -1, dtype=np.int64)  # the heads' ranking, made once
+        Q, reach, _ = plan.answer(C, T, npdt, refine, self._span(n, 0, 1), orders)
         ok = reach.copy()
         ok[reach] = self.free(Q[reach], T[reach])
         if not refine or ok.all():
@@ -128,10 +143,10 @@ class CollisionRoute:
             keep = np.nonzero(raw_ok)[0]
             keep = keep[self.free(B[keep], T[hit[keep]])]
             Q[hit[keep]], ok[hit[keep]] = B[keep], True
-        self._first_free(C, T, npdt, Q, ok, 1, plan.heads, hits)
+        self._first_free(C, T, npdt, Q, ok, 1, plan.heads, hits, orders)
         if self.walk:
             self._walk_first(hits, 0, plan.heads, T, npdt, Q, ok)
-        self._first_free(C, T, npdt, Q, ok, plan.heads, plan.candidates, hits)
+        self._first_free(C, T, npdt, Q, ok, plan.heads, plan.candidates, hits, orders)
         if self.walk:
             self._walk_first(hits, plan.heads, plan.candidates, T, npdt, Q, ok)
         if self.clear:
@@ -175,14 +190,16 @@ class CollisionRoute:
         done = rows[got.numpy()]
         Q[done], ok[done] = second.double().numpy(), True
 
-    def _first_free(self, C, T, npdt, Q, ok, begin: int, end: int, hits: _Hits) -> None:
+    def _first_free(self, C, T, npdt, Q, ok, begin: int, end: int, hits: _Hits,
+                    orders: np.ndarray) -> None:
         """In place: each target not ``ok`` gets its first candidate of ``[begin, end)`` that
         passes the check and is collision-free, where there is one; those that reach the pose
-        and collide go into ``hits``."""
+        and collide go into ``hits``. ``orders``: the heads' ranking of every target (the first
+        pass's)."""
         rows = np.nonzero(~ok)[0]
         span = self._span(len(rows), begin, end)
         while len(rows):
-            q, reach, which = self.plan.answer(C[rows], T[rows], npdt, True, span)
+            q, reach, which = self.plan.answer(C[rows], T[rows], npdt, True, span, orders[rows])
             free = np.zeros(len(rows), dtype=bool)
             free[reach] = self.free(q[reach], T[rows[reach]])
             Q[rows[free]], ok[rows[free]] = q[free], True

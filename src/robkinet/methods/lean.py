@@ -386,23 +386,28 @@ class Plan:
         return self.heads + base.RESTART_ROUNDS * base.RESTARTS
 
     def answer(self, C: np.ndarray, T: np.ndarray, npdt, refine: bool,
-               span: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+               span: np.ndarray | None = None, orders: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The kernels' answers ``(Q (n, out_dim) float64, ok (n,), which (n,))`` for every
         head's answers ``C (n, heads, out_dim)`` (float64 values of the answers' dtype
         ``npdt``) and targets ``T (n, 4, 4)`` (float64, C-contiguous): each target's first
         candidate that passes the check (``which``: its index, -1 for none) among those of
-        ``span (n, 2)`` ``[begin, end)`` (default: all of them; see
-        :func:`~robkinet.kinematics.kernels.answer_batch`)."""
+        ``span (n, 2)`` ``[begin, end)`` (default: all of them). ``orders (n, heads)`` int64:
+        the targets' heads in rank order, read for a resumed target where an earlier call wrote
+        them, else written (start it at -1; see :func:`~robkinet.kinematics.kernels.answer_batch`)."""
         n = C.shape[0]
         Q = np.empty((n, self.out_dim))
         ok = np.empty(n, dtype=np.bool_)
         which = np.empty(n, dtype=np.int64)
+        if orders is None:
+            orders = np.full(C.shape[:2], -1, dtype=np.int64)
         if span is None:
             span = np.empty((n, 2), dtype=np.int64)
             span[:, 0], span[:, 1] = 0, self.candidates
         refine = bool(refine)
         _in_parts(n, self.k.answer_batch, C, T, self.starts(npdt),
-                  rest=(span, refine, npdt is np.float32, *self._answer_args[npdt], Q, ok, which),
+                  rest=(span, refine, npdt is np.float32, *self._answer_args[npdt], Q, ok, which,
+                        orders),
                   balance=True)
         calls["lean"] += n
         if refine:
