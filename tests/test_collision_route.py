@@ -289,3 +289,31 @@ def test_a_resumed_target_keeps_the_ranking_of_its_first_pass(shelf, targets):
     again = plan.answer(C, T, np.float64, True, None, orders[:, ::-1].copy())  # begins at 0
     for a, b in zip(first, again, strict=True):
         assert np.array_equal(a, b)
+
+
+def test_a_stage_tried_all_at_once_answers_as_one_candidate_at_a_time(shelf, targets,
+                                                                      monkeypatch):
+    """Targets whose best head collides, a few at a time (``AT_ONCE``: their other heads in one
+    call) and all at once with one pass a candidate: the same answers and ok flags."""
+    plan = shelf._plan()
+    route = collision_route.route(plan)
+    with torch.no_grad():
+        cand = shelf.propose_many(targets, shelf.heads)
+    C = np.ascontiguousarray(cand.numpy())
+    T = np.ascontiguousarray(targets.numpy())
+    span = np.tile(np.array([[0, 1]], dtype=np.int64), (len(C), 1))
+    Q, reach, _ = plan.answer(C, T, np.float64, True, span)
+    rows = np.nonzero(reach & ~route.free(Q, T))[0][:12]
+    assert len(rows) >= 5
+    passes = []
+    answer = plan.answer
+    monkeypatch.setattr(plan, "answer", lambda *a: passes.append(len(a[0])) or answer(*a))
+    monkeypatch.setattr(collision_route, "AT_ONCE", 0)
+    one_by_one = [route.answer(C[[i]], T[[i]], np.float64, True) for i in rows]
+    n_one = len(passes)
+    monkeypatch.setattr(collision_route, "AT_ONCE", 64)
+    at_once = [route.answer(C[[i]], T[[i]], np.float64, True) for i in rows]
+    assert len(passes) - n_one < n_one  # fewer calls
+    for (q1, ok1), (q2, ok2) in zip(one_by_one, at_once, strict=True):
+        assert np.array_equal(q1, q2) and np.array_equal(ok1, ok2)
+    assert any(ok for _, ok in at_once)

@@ -22,6 +22,12 @@ keeps that refinement (:class:`_Hits`) and resumes the kernels after it. In the 
    call, the best-ranked head's that passes kept (:func:`robkinet.refine.refine_clear_first`,
    in torch: it needs coal's distances and their gradients).
 
+The collision test of a candidate is the exact one, made cheaper two ways that change no answer:
+where the scenario has a sphere model of the outputs' robot, a row whose spheres keep every pair
+clear (:func:`~robkinet.collision.selfmotion.certainly_free`: the spheres contain the geometry)
+is free without coal; and a stage with few pending (target, candidate) pairs (:data:`AT_ONCE`: a
+batch of one) refines and tests them all in one call instead of one pass a candidate.
+
 Each target keeps its first candidate in that order that passes the whole check. The answers
 and ``ok`` are the ordinary path's (``tests/test_collision_route.py``), except for a target
 nothing answers: its answer is the best head's refinement, or (where that misses the pose and
@@ -48,6 +54,9 @@ from . import lean
 __all__ = ["CollisionRoute", "route"]
 
 _routes: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+#: a stage whose pending (target, candidate) pairs are at most this many refines and tests them
+#: all in one call (a batch of one: its other heads at once) instead of one pass a candidate
+AT_ONCE = 32
 
 
 def route(plan: lean.Plan) -> CollisionRoute:
@@ -197,6 +206,9 @@ class CollisionRoute:
         and collide go into ``hits``. ``orders``: the heads' ranking of every target (the first
         pass's)."""
         rows = np.nonzero(~ok)[0]
+        if 0 < len(rows) * (end - begin) <= AT_ONCE:
+            self._all_at_once(C, T, npdt, Q, ok, rows, begin, end, hits, orders)
+            return
         span = self._span(len(rows), begin, end)
         while len(rows):
             q, reach, which = self.plan.answer(C[rows], T[rows], npdt, True, span, orders[rows])
@@ -207,6 +219,27 @@ class CollisionRoute:
             hits.add(rows[again], which[again], q[again])
             rows, span = rows[again], span[again]
             span[:, 0] = which[again] + 1
+
+
+    def _all_at_once(self, C, T, npdt, Q, ok, rows, begin: int, end: int, hits: _Hits,
+                     orders: np.ndarray) -> None:
+        """:meth:`_first_free` for targets ``rows`` with every candidate of ``[begin, end)``
+        refined in one call and tested in one: the same answers and ``hits`` (the candidates
+        after a target's first free one are dropped), in one pass instead of one a candidate."""
+        k = np.arange(begin, end)
+        r, kk = np.repeat(rows, len(k)), np.tile(k, len(rows))
+        q, reach, _ = self.plan.answer(C[r], T[r], npdt, True, np.stack([kk, kk + 1], 1),
+                                       orders[r])
+        free = np.zeros(len(r), dtype=bool)
+        free[reach] = self.free(q[reach], T[r[reach]])
+        good = (reach & free).reshape(len(rows), len(k))
+        won = good.any(1)
+        first = np.where(won, good.argmax(1), len(k))
+        tried = (np.arange(len(k))[None, :] < first[:, None]).reshape(-1)
+        hit = reach & ~free & tried
+        hits.add(r[hit], kk[hit], q[hit])
+        at = np.nonzero(won)[0] * len(k) + first[won]
+        Q[rows[won]], ok[rows[won]] = q[at], True
 
 
 class _Hits:
