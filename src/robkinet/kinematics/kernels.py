@@ -537,14 +537,13 @@ def sample_one(a, f32, fkind, feat, Ws, bs, acts, gather, n_ang, squash, shift, 
                b_half, order, h_lo, h_hi, through, mode, heads, starts, refine, in_lo, in_hi, G,
                Ga, base_ur, arm_lo, arm_hi, dh, mount, lo, hi, region, ptol, rtol, w,
                branch_weight, c_lo, c_hi, turn, rotation, iterations, damping, lm_ptol, lm_rtol,
-               restart_iterations, Q, ok, which):
+               restart_iterations, Q, ok, which, C, orders):
     """``sample(a, refine=refine)`` for one target ``a (4, 4)`` in one call: its heads
-    (:func:`propose_one`, inside ``in_lo``/``in_hi``: the answers' dtype) and then
-    :func:`answer_batch`'s answer over all its candidates (``G``, ``Ga``: the chains packed by
-    :func:`pack_chain`) into ``Q (1, d)`` (the answers' dtype), ``ok (1,)`` and ``which
-    (1,)``."""
+    (:func:`propose_one`, inside ``in_lo``/``in_hi``: the answers' dtype) into ``C (1, heads,
+    d)`` and then :func:`answer_batch`'s answer over all its candidates (``G``, ``Ga``: the
+    chains packed by :func:`pack_chain`) into ``Q (1, d)`` (the answers' dtype), ``ok (1,)``,
+    ``which (1,)`` and the heads' ranking ``orders (1, heads)``."""
     d = in_lo.shape[0]
-    C = np.empty((1, heads, d))
     propose_one(a, f32, fkind, feat, Ws, bs, acts, gather, n_ang, squash, shift, shift_mid, b_mid,
                 b_half, order, h_lo, h_hi, through, mode, in_lo, in_hi, C)
     T = np.empty((1, 4, 4))
@@ -556,8 +555,7 @@ def sample_one(a, f32, fkind, feat, Ws, bs, acts, gather, n_ang, squash, shift, 
     _answer_target(C, T, starts, 0, 0, heads + starts.shape[0], base_ur, refine, f32, in_lo,
                    in_hi, G, Ga, arm_lo, arm_hi, dh, mount, lo, hi, region, ptol, rtol, w,
                    branch_weight, c_lo, c_hi, turn, rotation, iterations, damping, lm_ptol,
-                   lm_rtol, restart_iterations, Q64, ok, which, np.empty((1, heads), np.int64),
-                   scratch)
+                   lm_rtol, restart_iterations, Q64, ok, which, orders, scratch)
     for j in range(d):  # (values of Q's dtype)
         Q[0, j] = Q64[0, j]
 

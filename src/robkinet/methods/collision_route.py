@@ -87,14 +87,16 @@ class CollisionRoute:
 
     def sample(self, targets, refine: bool = False):
         """:meth:`lean.Plan.sample` with the collision check: one CPU target ``(1, 4, 4)``, or
-        ``None`` (take the ordinary path)."""
-        one = self.plan.proposed(targets)
+        ``None`` (take the ordinary path). Its first pass is one kernel call
+        (:meth:`lean.Plan.one`)."""
+        one = self.plan.one(targets, refine)
         if one is None:
             return None
-        a, cand = one
-        Q, ok = self.answer(cand[None].astype(np.float64), a[None].astype(np.float64),
-                            cand.dtype.type, refine)
-        return torch.from_numpy(Q.astype(cand.dtype)), torch.from_numpy(ok)
+        a, Q, reach, which, C, orders = one
+        npdt = a.dtype.type
+        Q, ok = self._resume(C, a[None].astype(np.float64), npdt, refine, Q.astype(np.float64),
+                             reach, which, orders)
+        return torch.from_numpy(Q.astype(npdt)), torch.from_numpy(ok)
 
     def answer_batch(self, cand: torch.Tensor, targets: torch.Tensor, refine: bool = False):
         """:meth:`lean.Plan.answer_batch` with the collision check."""
@@ -130,36 +132,58 @@ class CollisionRoute:
         """``(Q (n, out_dim) float64, ok (n,))`` for every head's answers ``C (n, heads,
         out_dim)`` and targets ``T (n, 4, 4)`` (as :meth:`lean.Plan.answer` takes them), every
         answer called ok also collision-free."""
-        plan, n = self.plan, len(C)
         orders = np.full(C.shape[:2], -1, dtype=np.int64)  # the heads' ranking, made once
-        Q, reach, _ = plan.answer(C, T, npdt, refine, self._span(n, 0, 1), orders)
+        Q, reach, which = self.plan.answer(C, T, npdt, refine, None, orders)
+        return self._resume(C, T, npdt, refine, Q, reach, which, orders)
+
+    def _resume(self, C, T, npdt, refine: bool, Q, reach, which, orders
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`answer` from the kernels' first pass over every candidate (``Q``, ``reach``,
+        ``which``: each target's first candidate that reaches the pose; ``orders``: the heads'
+        ranking): the collision test, then the later stages for targets whose candidate
+        collides."""
+        plan = self.plan
         ok = reach.copy()
         ok[reach] = self.free(Q[reach], T[reach])
         if not refine or ok.all():
             return Q, ok
         # every candidate's refinement that reached the pose and collides, as the stages meet
         # them (candidate k of target i at hits[i, k]): the later stages start from these
-        hits = _Hits(n, plan.candidates, C.shape[2])
+        hits = _Hits(len(C), plan.candidates, C.shape[2])
+        hit = np.nonzero(reach & ~ok)[0]
+        # each target's next candidate: after the one that collides (a target none reached has
+        # none left)
+        begin = np.full(len(C), plan.candidates, dtype=np.int64)
+        begin[hit] = which[hit] + 1
+        later = hit[which[hit] > 0]
+        hits.add(later, which[later], Q[later])
         # where the best head's refinement reached the pose but collides, the head as proposed
         # is kept if it passes (as refine_answers keeps an original that passes)
-        hit = np.nonzero(reach & ~ok)[0]
-        if len(hit):
+        best = hit[which[hit] == 0]
+        if len(best):
             # the best head as proposed, and whether it passes the check without collisions
-            B, raw_ok, _ = plan.answer(C[hit], T[hit], npdt, False, self._span(len(hit), 0, 1))
-            refined = ~(Q[hit] == B).all(1)  # (not the head as proposed, kept by the kernel)
-            hit, B, raw_ok = hit[refined], B[refined], raw_ok[refined]
-            hits.add(hit, np.zeros(len(hit), dtype=np.int64), Q[hit])
+            B, raw_ok, _ = plan.answer(C[best], T[best], npdt, False, self._span(len(best), 0, 1))
+            refined = ~(Q[best] == B).all(1)  # (not the head as proposed, kept by the kernel)
+            best, B, raw_ok = best[refined], B[refined], raw_ok[refined]
+            hits.add(best, np.zeros(len(best), dtype=np.int64), Q[best])
             keep = np.nonzero(raw_ok)[0]
-            keep = keep[self.free(B[keep], T[hit[keep]])]
-            Q[hit[keep]], ok[hit[keep]] = B[keep], True
-        self._first_free(C, T, npdt, Q, ok, 1, plan.heads, hits, orders)
+            keep = keep[self.free(B[keep], T[best[keep]])]
+            Q[best[keep]], ok[best[keep]] = B[keep], True
+        self._first_free(C, T, npdt, Q, ok, begin, plan.heads, hits, orders)
         if self.walk:
             self._walk_first(hits, 0, plan.heads, T, npdt, Q, ok)
-        self._first_free(C, T, npdt, Q, ok, plan.heads, plan.candidates, hits, orders)
+        self._first_free(C, T, npdt, Q, ok, np.maximum(begin, plan.heads), plan.candidates, hits,
+                         orders)
         if self.walk:
             self._walk_first(hits, plan.heads, plan.candidates, T, npdt, Q, ok)
         if self.clear:
             self._clear(hits, T, npdt, Q, ok)
+        # a target nothing answers keeps the best head's refinement (the first pass's answer
+        # where the best head was its first candidate to reach the pose)
+        later = later[~ok[later]]
+        if len(later):
+            Q[later] = plan.answer(C[later], T[later], npdt, True, self._span(len(later), 0, 1),
+                                   orders[later])[0]
         return Q, ok
 
     def _walk_first(self, hits: _Hits, begin: int, end: int, T, npdt, Q, ok) -> None:
@@ -199,17 +223,18 @@ class CollisionRoute:
         done = rows[got.numpy()]
         Q[done], ok[done] = second.double().numpy(), True
 
-    def _first_free(self, C, T, npdt, Q, ok, begin: int, end: int, hits: _Hits,
+    def _first_free(self, C, T, npdt, Q, ok, begin: np.ndarray, end: int, hits: _Hits,
                     orders: np.ndarray) -> None:
-        """In place: each target not ``ok`` gets its first candidate of ``[begin, end)`` that
-        passes the check and is collision-free, where there is one; those that reach the pose
-        and collide go into ``hits``. ``orders``: the heads' ranking of every target (the first
-        pass's)."""
-        rows = np.nonzero(~ok)[0]
-        if 0 < len(rows) * (end - begin) <= AT_ONCE:
-            self._all_at_once(C, T, npdt, Q, ok, rows, begin, end, hits, orders)
+        """In place: each target ``i`` not ``ok`` gets its first candidate of ``[begin[i], end)``
+        that passes the check and is collision-free, where there is one; those that reach the
+        pose and collide go into ``hits``. ``orders``: the heads' ranking of every target (the
+        first pass's)."""
+        rows = np.nonzero(~ok & (begin < end))[0]
+        if 0 < int((end - begin[rows]).sum()) <= AT_ONCE:
+            self._all_at_once(C, T, npdt, Q, ok, rows, begin[rows], end, hits, orders)
             return
-        span = self._span(len(rows), begin, end)
+        span = np.empty((len(rows), 2), dtype=np.int64)
+        span[:, 0], span[:, 1] = begin[rows], end
         while len(rows):
             q, reach, which = self.plan.answer(C[rows], T[rows], npdt, True, span, orders[rows])
             free = np.zeros(len(rows), dtype=bool)
@@ -220,25 +245,29 @@ class CollisionRoute:
             rows, span = rows[again], span[again]
             span[:, 0] = which[again] + 1
 
-
-    def _all_at_once(self, C, T, npdt, Q, ok, rows, begin: int, end: int, hits: _Hits,
+    def _all_at_once(self, C, T, npdt, Q, ok, rows, begin: np.ndarray, end: int, hits: _Hits,
                      orders: np.ndarray) -> None:
-        """:meth:`_first_free` for targets ``rows`` with every candidate of ``[begin, end)``
-        refined in one call and tested in one: the same answers and ``hits`` (the candidates
-        after a target's first free one are dropped), in one pass instead of one a candidate."""
-        k = np.arange(begin, end)
-        r, kk = np.repeat(rows, len(k)), np.tile(k, len(rows))
-        q, reach, _ = self.plan.answer(C[r], T[r], npdt, True, np.stack([kk, kk + 1], 1),
-                                       orders[r])
-        free = np.zeros(len(r), dtype=bool)
+        """:meth:`_first_free` for targets ``rows`` (their first candidates ``begin``) with
+        every candidate refined in one call and tested in one: the same answers and ``hits``
+        (the candidates after a target's first free one are dropped), in one pass instead of one
+        a candidate."""
+        width = end - int(begin.min())
+        k = end - width + np.arange(width)
+        r, kk = np.repeat(rows, width), np.tile(k, len(rows))
+        todo = kk >= np.repeat(begin, width)  # (a target's candidates before begin: tried)
+        reach, free = np.zeros(len(r), dtype=bool), np.zeros(len(r), dtype=bool)
+        q = np.empty((len(r), Q.shape[1]))
+        at = np.nonzero(todo)[0]
+        q[at], reach[at], _ = self.plan.answer(C[r[at]], T[r[at]], npdt, True,
+                                               np.stack([kk[at], kk[at] + 1], 1), orders[r[at]])
         free[reach] = self.free(q[reach], T[r[reach]])
-        good = (reach & free).reshape(len(rows), len(k))
+        good = (reach & free).reshape(len(rows), width)
         won = good.any(1)
-        first = np.where(won, good.argmax(1), len(k))
-        tried = (np.arange(len(k))[None, :] < first[:, None]).reshape(-1)
+        first = np.where(won, good.argmax(1), width)
+        tried = (np.arange(width)[None, :] < first[:, None]).reshape(-1)
         hit = reach & ~free & tried
         hits.add(r[hit], kk[hit], q[hit])
-        at = np.nonzero(won)[0] * len(k) + first[won]
+        at = np.nonzero(won)[0] * width + first[won]
         Q[rows[won]], ok[rows[won]] = q[at], True
 
 

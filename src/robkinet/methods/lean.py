@@ -299,29 +299,29 @@ class Plan:
     def sample(self, targets, refine: bool = False):
         """``sample(targets, refine=refine)`` for one CPU target ``(1, 4, 4)``: ``(configs
         (1, out_dim), ok (1,))``, or ``None`` — take the ordinary path."""
-        a = self.plain_poses(targets)
-        if a is None or len(a) != 1:
-            return None
-        npdt = a.dtype.type
-        Q = np.empty((1, self.out_dim), dtype=npdt)
-        ok = np.empty(1, dtype=np.bool_)
-        which = np.empty(1, dtype=np.int64)
-        self.k.sample_one(np.ascontiguousarray(a[0]), *self._one[npdt], self.starts(npdt),
-                          bool(refine), *self._answer_args[npdt], Q, ok, which)
-        calls["lean"] += 1
-        if refine:
-            calls["restarts"] += int(which[0] >= self.heads or not ok[0])
-        return torch.from_numpy(Q), torch.from_numpy(ok)
+        one = self.one(targets, refine)
+        return None if one is None else (torch.from_numpy(one[1]), torch.from_numpy(one[2]))
 
-    def proposed(self, targets) -> tuple[np.ndarray, np.ndarray] | None:
-        """One CPU target ``(1, 4, 4)`` as ``(target (4, 4), every head's answer (heads,
-        out_dim))`` numpy arrays in its dtype (:meth:`propose`), or ``None`` where the fast path
-        leaves it to the ordinary one (see :meth:`plain_poses`)."""
+    def one(self, targets, refine: bool) -> tuple[np.ndarray, ...] | None:
+        """:meth:`sample` as numpy arrays: ``(target (4, 4), Q (1, out_dim) in its dtype, ok
+        (1,), which (1,), every head's answer C (1, heads, out_dim) as float64 values, the heads'
+        ranking (1, heads))`` (:func:`~robkinet.kinematics.kernels.sample_one`), or ``None``."""
         a = self.plain_poses(targets)
         if a is None or len(a) != 1:
             return None
         a = np.ascontiguousarray(a[0])
-        return a, self.propose(a)
+        npdt = a.dtype.type
+        Q = np.empty((1, self.out_dim), dtype=npdt)
+        ok = np.empty(1, dtype=np.bool_)
+        which = np.empty(1, dtype=np.int64)
+        C = np.empty((1, self.heads, self.out_dim))
+        orders = np.empty((1, self.heads), dtype=np.int64)
+        self.k.sample_one(a, *self._one[npdt], self.starts(npdt), bool(refine),
+                          *self._answer_args[npdt], Q, ok, which, C, orders)
+        calls["lean"] += 1
+        if refine:
+            calls["restarts"] += int(which[0] >= self.heads or not ok[0])
+        return a, Q, ok, which, C, orders
 
     def answer_batch(self, cand: torch.Tensor, targets: torch.Tensor, refine: bool = False
                      ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -435,17 +435,6 @@ class Plan:
             s = base.every_restart_start(self.scenario, like)
             got = self._starts[key] = np.ascontiguousarray(s.numpy(), dtype=np.float64)
         return got
-
-    def propose(self, a: np.ndarray) -> np.ndarray:
-        """Every head's answer ``(heads, out_dim)`` for the target ``a (4, 4)``, in ``a``'s
-        dtype inside the limits (``NetworkSampler.propose_many``), in one kernel call
-        (:func:`~robkinet.kinematics.kernels.propose_one`: the features, the body in float32,
-        the head)."""
-        npdt = a.dtype.type
-        C = np.empty((1, self.heads, self.out_dim))
-        self.k.propose_one(np.ascontiguousarray(a), *self._propose_args[npdt],
-                           *self.inward64[npdt], C)
-        return C[0].astype(npdt)
 
 
 _NO_DH = np.zeros((4, 6))
