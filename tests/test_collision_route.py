@@ -242,24 +242,28 @@ def test_applies_only_to_a_seven_joint_arm_with_a_sphere_model(shelf):
     assert not refinement.walks_self_motion(rk.scenario("planar2"))
 
 
-def test_rows_the_spheres_keep_clear_are_free_by_the_exact_check(shelf):
-    """``certainly_free`` is never wrong (random configurations and ones within a centimetre of
-    the shelf: every row it certifies is free by coal), it certifies a good share of the free
-    rows, it is the kernel's distance against ``CERTAIN``, and the route's test is coal's."""
+def test_rows_the_sphere_model_decides_are_decided_so_by_the_exact_check(shelf):
+    """``verdicts`` is never wrong (random configurations and ones within a few centimetres of
+    the shelf, inside it or out: every row it calls free is free by coal, every row it calls
+    colliding collides), it decides a good share of both kinds, its "free" is the kernel's
+    distance against ``CERTAIN``, and the route's test is coal's."""
     from robkinet.collision.spheres import near_obstacles
 
     scn = shelf.scenario
     lo, hi = scn.lower.double(), scn.upper.double()
     g = torch.Generator().manual_seed(5)
     q = torch.cat([lo + (hi - lo) * torch.rand(2000, 7, generator=g, dtype=torch.float64),
-                   near_obstacles(scn.robot, scn.collision, 300, band=(-0.002, 0.01), seed=4)])
+                   near_obstacles(scn.robot, scn.collision, 300, band=(-0.04, 0.01), seed=4)])
     Q = q.numpy()
-    sure = selfmotion.certainly_free(scn.spheres, Q)
+    verdict = selfmotion.verdicts(scn.spheres, Q)
     exact = scn.collision.collision_free_unchecked(Q)
-    assert not (sure & ~exact).any()
-    assert sure[2000:].any() and (~sure[2000:]).any()  # near the shelf: both kinds
-    assert 0.4 <= sure[exact].mean() < 1.0
-    assert np.array_equal(sure, scn.spheres.min_distance(q).numpy() >= selfmotion.CERTAIN)
+    assert not ((verdict > 0) & ~exact).any()
+    assert not ((verdict < 0) & exact).any()
+    near = verdict[2000:]
+    assert (near > 0).any() and (near < 0).any() and (near == 0).any()  # near the shelf: all
+    assert 0.4 <= (verdict[exact] > 0).mean() < 1.0
+    assert 0.4 <= (verdict[~exact] < 0).mean() < 1.0
+    assert np.array_equal(verdict > 0, scn.spheres.min_distance(q).numpy() >= selfmotion.CERTAIN)
     route = collision_route.route(shelf._plan())
     assert route.spheres is scn.spheres
     T = np.repeat(np.eye(4)[None], len(Q), 0)

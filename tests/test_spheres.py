@@ -23,7 +23,7 @@ from robkinet.collision import (
     obstacle_shape,
     surface_points,
 )
-from robkinet.collision.spheres import enclosing_ball, geometry_polytope
+from robkinet.collision.spheres import enclosing_ball, geometry_polytope, inner_radius
 from robkinet.errors import InvalidInputError
 
 pytest.importorskip("pytorch_kinematics")
@@ -144,6 +144,47 @@ def test_fit_contains_each_primitive(kind, fields):
     assert bool(s.contains(torch.from_numpy(points)).all())
     with pytest.raises(InvalidInputError, match="count"):
         fit_spheres([g], count=0)
+
+
+@pytest.mark.parametrize("kind, fields", [
+    ("box", {"size": torch.tensor([0.3, 0.1, 0.05], dtype=torch.float64)}),
+    ("sphere", {"radius": 0.05}),
+    ("capsule", {"radius": 0.04, "length": 0.3}),
+    ("cylinder", {"radius": 0.05, "length": 0.2}),
+])
+def test_inner_balls_lie_inside_each_primitive_and_touch_its_surface(kind, fields):
+    """``inner_radius``: the ball about a point never crosses the primitive's surface (dense
+    points on it), reaches it (to 2 mm), and is 0 outside."""
+    g = _primitive(kind, **fields)
+    rng = np.random.default_rng(1)
+    surface = (surface_points([g], 20000, seed=3) if kind == "box"  # (uniform on the faces)
+               else _on_primitive(kind, g, 20000, rng))
+    if kind == "capsule":  # (_on_primitive gives its caps: the side too)
+        a, z = rng.uniform(0, 2 * math.pi, 20000), rng.uniform(-0.5, 0.5, 20000) * g.length
+        P = g.placement.numpy()
+        side = np.stack([g.radius * np.cos(a), g.radius * np.sin(a), z], 1)
+        surface = np.concatenate([surface, side @ P[:3, :3].T + P[:3, 3]])
+    lo, hi = surface.min(0), surface.max(0)
+    points = lo + (hi - lo) * rng.random((400, 3))
+    r = inner_radius(g, points)
+    gap = np.linalg.norm(points[:, None] - surface[None], axis=2).min(1)
+    inside = r > 0
+    assert inside.sum() > 40 and (~inside).sum() > 40
+    assert (r[inside] <= gap[inside] + 1e-12).all()
+    assert (r[inside] >= gap[inside] - 2e-3).all()
+    # and the Panda's hulls: their vertices and surface are outside every inner ball
+    if kind == "box":
+        hull = next(iter(CollisionChecker(PANDA).link_geometries.values()))[0]
+        assert hull.kind == "convex"
+        P = geometry_polytope(hull)
+        pts = P.vertices.mean(0) + 0.05 * rng.normal(size=(300, 3))
+        r = inner_radius(hull, pts)
+        on = surface_points([hull], 20000, seed=2)
+        gap = np.linalg.norm(pts[:, None] - on[None], axis=2).min(1)
+        assert (r > 0).sum() > 30 and (r <= gap + 1e-12).all()
+        mesh = LinkGeometry("l", "l_0", "mesh", hull.placement, hull.vertices, None, None, None,
+                            0.0, None)
+        assert not inner_radius(mesh, pts).any()  # coal tests a mesh's surface: no solid
 
 
 def test_enclosing_ball_is_the_smallest():

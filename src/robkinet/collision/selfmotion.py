@@ -39,8 +39,8 @@ import torch
 
 from .spheres import SphereModel
 
-__all__ = ["walk", "walk_compiled", "applies", "kernel_arrays", "certainly_free", "STEP", "STEPS",
-           "CORRECTIONS", "DAMPING", "CERTAIN"]
+__all__ = ["walk", "walk_compiled", "applies", "kernel_arrays", "verdicts", "STEP", "STEPS",
+           "CORRECTIONS", "DAMPING", "CERTAIN", "DEEP"]
 
 #: joint-space length (rad) of a step along the self-motion
 STEP = 0.4
@@ -50,9 +50,13 @@ STEPS = 5
 CORRECTIONS = 1
 #: damping of those steps' ``J Jᵀ`` (keeps them finite near a singularity)
 DAMPING = 1e-6
-#: the sphere model's clearance (m) that :func:`certainly_free` takes for free by the exact check
+#: the sphere model's clearance (m) that :func:`verdicts` takes for free by the exact check
 #: (far above coal's GJK tolerance and the kinematics' rounding)
 CERTAIN = 1e-6
+#: how deep (m) a sphere's inner ball must overlap an obstacle for :func:`verdicts` to call the
+#: row colliding by the exact check: above coal's GJK tolerance, the kinematics' rounding and
+#: the obstacles' poses' (coal takes the nearest rotation of a pose rigid to 1e-4)
+DEEP = 1e-3
 
 
 def applies(model) -> bool:
@@ -135,22 +139,31 @@ def _arrays(model: SphereModel) -> tuple:
     return got[1]
 
 
-def certainly_free(model: SphereModel, q):
-    """``q (n, dof)`` float64 numpy → ``(n,)`` bool numpy: where the sphere model keeps every pair
-    (self and scene) at least :data:`CERTAIN` apart, in the numba kernel. The spheres contain the
-    geometry the exact check tests, so such a row is free by it too (``True`` is certain; a
-    ``False`` row may still be free: ask the exact check). ~3 µs a row on panda-shelf, against
-    ~13–20 µs for coal's test (scratch timings, 1 thread)."""
+def verdicts(model: SphereModel, q):
+    """``q (n, dof)`` float64 numpy → ``(n,)`` int8 numpy, in the numba kernel: 1 where the
+    sphere model keeps every pair (self and scene) at least :data:`CERTAIN` apart: free by the
+    exact check too (the spheres contain the geometry); -1 where a sphere's inner ball
+    (:attr:`~.spheres.SphereModel.inner`: inside its link's solid) overlaps an obstacle by more
+    than :data:`DEEP`: colliding by the exact check too (the solids share that overlap); 0 where
+    neither is certain (ask the exact check). ~3 µs a row on panda-shelf, against ~13–20 µs
+    for coal's test (scratch timings, 1 thread)."""
     import numpy as np
 
     from . import selfmotion_kernels as k
 
     a = _arrays(model)
-    out = np.empty(len(q), dtype=bool)
+    out = np.empty(len(q), dtype=np.int8)
     if len(q):
-        k.clear_of(np.ascontiguousarray(q, dtype=np.float64), a[0], a[1], a[2], *a[6:], CERTAIN,
-                   out)
+        k.verdict(np.ascontiguousarray(q, dtype=np.float64), a[0], a[1], a[2], *a[6:],
+                  _inner(model), CERTAIN, DEEP, out)
     return out
+
+
+def _inner(model: SphereModel):
+    got = _cache.get(("inner", id(model)))
+    if got is None or got[0] is not model:
+        got = _cache[("inner", id(model))] = (model, model.inner.double().contiguous().numpy())
+    return got[1]
 
 
 def walk_compiled(model: SphereModel, q0, T):

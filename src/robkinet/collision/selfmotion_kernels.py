@@ -16,7 +16,7 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["walk_batch", "min_distance", "clear_of"]
+__all__ = ["walk_batch", "min_distance", "verdict"]
 
 _OPTIONS = {"cache": True, "error_model": "numpy"}
 
@@ -246,11 +246,13 @@ def min_distance(Q, off, axes, rev, frame, centre, radius, pi, pj, kind, oR, ot,
 
 
 @numba.njit(nogil=True, **_OPTIONS)
-def clear_of(Q, off, axes, rev, frame, centre, radius, pi, pj, kind, oR, ot, osize, first,
-             lframe, lcentre, lradius, lpair, lpfirst, bound, out):
-    """``out (n,)`` bool: whether no pair of the sphere model is closer than ``bound`` at each
-    row of ``Q (n, d)`` (:func:`min_distance`'s arrays; a pair whose lower bound is ``>= bound``
-    is never computed)."""
+def verdict(Q, off, axes, rev, frame, centre, radius, pi, pj, kind, oR, ot, osize, first,
+            lframe, lcentre, lradius, lpair, lpfirst, inner, bound, depth, out):
+    """``out (n,)`` int8 at each row of ``Q (n, d)`` (:func:`min_distance`'s arrays, then each
+    sphere's inner radius ``inner (S,)``): 1 where no pair of the sphere model is closer than
+    ``bound`` (a pair whose lower bound is ``>= bound`` is never computed), -1 where a sphere's
+    inner ball overlaps an obstacle by more than ``depth`` (a link whose bounding sphere is
+    clear of it is skipped: its balls are too), else 0."""
     d = Q.shape[1]
     R = np.empty((d + 1, 3, 3))
     t = np.empty((d + 1, 3))
@@ -258,8 +260,34 @@ def clear_of(Q, off, axes, rev, frame, centre, radius, pi, pj, kind, oR, ot, osi
     B = np.empty((lframe.shape[0], 3))
     for r in range(Q.shape[0]):
         _frames(Q[r], off, axes, rev, R, t)
-        out[r] = _min_distance(R, t, frame, centre, radius, pi, pj, kind, oR, ot, osize, first,
-                               lframe, lcentre, lradius, lpair, lpfirst, C, B, bound) >= bound
+        if _min_distance(R, t, frame, centre, radius, pi, pj, kind, oR, ot, osize, first, lframe,
+                         lcentre, lradius, lpair, lpfirst, C, B, bound) >= bound:
+            out[r] = 1
+            continue
+        out[r] = 0
+        for o in range(kind.shape[0]):  # (C, B: the row's centres, from _min_distance)
+            ko, s0, s1, s2 = kind[o], osize[o, 0], osize[o, 1], osize[o, 2]
+            for li in range(lframe.shape[0]):
+                u0, u1, u2 = B[li, 0] - ot[o, 0], B[li, 1] - ot[o, 1], B[li, 2] - ot[o, 2]
+                x = u0 * oR[o, 0, 0] + u1 * oR[o, 1, 0] + u2 * oR[o, 2, 0]
+                y = u0 * oR[o, 0, 1] + u1 * oR[o, 1, 1] + u2 * oR[o, 2, 1]
+                z = u0 * oR[o, 0, 2] + u1 * oR[o, 1, 2] + u2 * oR[o, 2, 2]
+                if _sdf(ko, x, y, z, s0, s1, s2) >= lradius[li]:
+                    continue
+                for s in range(first[li], first[li + 1]):
+                    if inner[s] <= depth:
+                        continue
+                    u0, u1, u2 = C[s, 0] - ot[o, 0], C[s, 1] - ot[o, 1], C[s, 2] - ot[o, 2]
+                    x = u0 * oR[o, 0, 0] + u1 * oR[o, 1, 0] + u2 * oR[o, 2, 0]
+                    y = u0 * oR[o, 0, 1] + u1 * oR[o, 1, 1] + u2 * oR[o, 2, 1]
+                    z = u0 * oR[o, 0, 2] + u1 * oR[o, 1, 2] + u2 * oR[o, 2, 2]
+                    if _sdf(ko, x, y, z, s0, s1, s2) < inner[s] - depth:
+                        out[r] = -1
+                        break
+                if out[r] < 0:
+                    break
+            if out[r] < 0:
+                break
 
 
 @numba.njit(nogil=True, **_OPTIONS)

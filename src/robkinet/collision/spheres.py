@@ -45,8 +45,8 @@ from .checker import CollisionChecker, LinkGeometry
 from .scene import Scene
 
 __all__ = ["LinkSpheres", "Polytope", "SphereModel", "fit_spheres", "fit_robot_spheres",
-           "geometry_polytope", "surface_points", "enclosing_ball", "agreement", "near_obstacles",
-           "DEFAULT_COUNT"]
+           "geometry_polytope", "inner_radius", "surface_points", "enclosing_ball", "agreement",
+           "near_obstacles", "DEFAULT_COUNT"]
 
 #: spheres per link by default
 DEFAULT_COUNT = 6
@@ -517,6 +517,33 @@ def fit_robot_spheres(checker: CollisionChecker, count: int | Mapping[str, int] 
 _FITTED: dict[tuple, dict[str, LinkSpheres]] = {}
 
 
+def inner_radius(geometry: LinkGeometry, points: np.ndarray) -> np.ndarray:
+    """``points (p, 3)`` in the link's frame → ``(p,)``: the radius of the largest ball about
+    each point inside ``geometry``'s solid as coal tests it (its depth inside: a convex hull's
+    or a box's face planes, a sphere's, capsule's or cylinder's exact shape), 0 where the point
+    is outside, and 0 for a triangle mesh (coal tests its surface, not a solid). A ball inside
+    the solid that overlaps an obstacle makes the two intersect: coal finds that collision."""
+    kind = geometry.kind
+    if kind in ("box", "convex"):
+        P = geometry_polytope(geometry)
+        depth = (P.offsets[None] - points @ P.normals.T).min(1)
+    elif kind in ("sphere", "capsule", "cylinder"):
+        T = geometry.placement.numpy()
+        x = (points - T[:3, 3]) @ T[:3, :3]  # in the geometry's frame
+        r = float(geometry.radius)
+        h = 0.5 * float(geometry.length or 0.0)
+        if kind == "sphere":
+            depth = r - np.linalg.norm(x, axis=1)
+        elif kind == "capsule":
+            axis = np.clip(x[:, 2], -h, h)[:, None] * np.array([0.0, 0.0, 1.0])
+            depth = r - np.linalg.norm(x - axis, axis=1)
+        else:
+            depth = np.minimum(r - np.linalg.norm(x[:, :2], axis=1), h - np.abs(x[:, 2]))
+    else:
+        depth = np.zeros(len(points))
+    return np.maximum(depth, 0.0)
+
+
 # -- the torch model --------------------------------------------------------------------------
 
 def _norm(x: torch.Tensor) -> torch.Tensor:
@@ -576,6 +603,9 @@ class SphereModel:
         radii: ``(S,)`` float64.
         link_pairs: the self-collision link pairs checked, as ``(a, b)``.
         self_pairs: ``(P, 2)`` long, the sphere pairs of those link pairs.
+        inner: ``(S,)`` float64, each sphere's inner radius: a ball about its centre inside its
+            link's solid geometry (:func:`inner_radius`; 0 where there is none). Where such a
+            ball overlaps an obstacle, the exact check finds a collision.
     """
 
     def __init__(self, robot: UrdfChain, checker: CollisionChecker, scene: Scene | None = None,
@@ -659,6 +689,12 @@ class SphereModel:
                                    dtype=torch.float64),
             **self._obstacle_buffers(),
         }
+        # each sphere's inner ball: about its centre, inside one of its link's solids
+        geoms = checker.link_geometries
+        self.inner = torch.from_numpy(np.concatenate([
+            np.max([np.zeros(ls.count)] + [inner_radius(g, ls.centres.double().numpy())
+                                           for g in geoms.get(link, ())], axis=0)
+            for link, ls in self.spheres.items()]))
         self._cache: dict = {}
 
     # -- set-up -----------------------------------------------------------------------------

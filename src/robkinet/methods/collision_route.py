@@ -24,9 +24,11 @@ keeps that refinement (:class:`_Hits`) and resumes the kernels after it. In the 
 
 The collision test of a candidate is the exact one, made cheaper two ways that change no answer:
 where the scenario has a sphere model of the outputs' robot, a row whose spheres keep every pair
-clear (:func:`~robkinet.collision.selfmotion.certainly_free`: the spheres contain the geometry)
-is free without coal; and a stage with few pending (target, candidate) pairs (:data:`AT_ONCE`: a
-batch of one) refines and tests them all in one call instead of one pass a candidate.
+clear is free without coal (the spheres contain the geometry), and one where a sphere's inner
+ball overlaps an obstacle collides without coal (the ball lies inside the link's solid;
+:func:`~robkinet.collision.selfmotion.verdicts`); and a stage with few pending (target,
+candidate) pairs (:data:`AT_ONCE`: a batch of one) refines and tests them all in one call
+instead of one pass a candidate.
 
 Each target keeps its first candidate in that order that passes the whole check. The answers
 and ``ok`` are the ordinary path's (``tests/test_collision_route.py``), except for a target
@@ -77,11 +79,15 @@ class CollisionRoute:
         self.whole = type(self.scenario).full_configuration is Scenario.full_configuration
         self.clear = refinement.collision_aware(self.scenario)
         self.walk = self.whole and refinement.walks_self_motion(self.scenario)
-        # a sphere model of the outputs' robot: rows it keeps clear need no exact test
+        # a sphere model of the outputs' robot and the checker's scene: rows it decides need no
+        # exact test
         model = getattr(self.scenario, "spheres", None)
+        scene = getattr(self.scenario.collision, "scene", None)
         self.spheres = model if (self.whole and isinstance(model, SphereModel)
                                  and model.robot is self.scenario.robot
-                                 and self.scenario.out_dim == model.robot.dof) else None
+                                 and self.scenario.out_dim == model.robot.dof
+                                 and scene is not None
+                                 and model.scene.to_dict() == scene.to_dict()) else None
         if self.walk:  # load the walk's kernel now (~0.6 s), not in the first call that walks
             selfmotion.walk_compiled(self.scenario.spheres, np.zeros((1, 7)), np.eye(4)[None])
 
@@ -108,16 +114,18 @@ class CollisionRoute:
 
     def free(self, Q: np.ndarray, T: np.ndarray) -> np.ndarray:
         """``(n,)`` bool: the exact collision test of answers ``Q (n, out_dim)`` to ``T``. With a
-        sphere model, the rows it keeps clear (:func:`~robkinet.collision.selfmotion.certainly_free`:
-        its spheres contain the geometry) are free without it; coal tests the others."""
+        sphere model, the rows it decides (:func:`~robkinet.collision.selfmotion.verdicts`: its
+        spheres contain the geometry, their inner balls lie inside it) need no coal; coal tests
+        the others."""
         if not len(Q):
             return np.zeros(0, dtype=bool)
         if not self.whole:
             Q = self.scenario.full_configuration(torch.from_numpy(Q), torch.from_numpy(T)).numpy()
         if self.spheres is None:
             return self.scenario.collision.collision_free_unchecked(Q)
-        free = selfmotion.certainly_free(self.spheres, Q)
-        rest = np.nonzero(~free)[0]
+        verdict = selfmotion.verdicts(self.spheres, Q)
+        free = verdict > 0
+        rest = np.nonzero(verdict == 0)[0]
         if len(rest):
             free[rest] = self.scenario.collision.collision_free_unchecked(Q[rest])
         return free
