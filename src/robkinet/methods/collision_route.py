@@ -248,8 +248,9 @@ class CollisionRoute:
             free = np.zeros(len(rows), dtype=bool)
             free[reach] = self.free(q[reach], T[rows[reach]])
             Q[rows[free]], ok[rows[free]] = q[free], True
-            again = reach & ~free  # resume after the colliding candidate
+            again = reach & ~free  # resume after the colliding candidate, if one is left
             hits.add(rows[again], which[again], q[again])
+            again &= which + 1 < end
             rows, span = rows[again], span[again]
             span[:, 0] = which[again] + 1
 
