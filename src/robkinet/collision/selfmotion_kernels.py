@@ -167,10 +167,11 @@ def _sdf(kind, x, y, z, s0, s1, s2):
 
 @numba.njit(**_OPTIONS)
 def _min_distance(R, t, frame, centre, radius, pi, pj, kind, oR, ot, osize, first, lframe,
-                  lcentre, lradius, lpair, lpfirst, C, B, bound):
+                  lcentre, lradius, lpair, lpfirst, C, B, bound, stop=False):
     """The sphere model's smallest signed distance for the frames ``R``, ``t`` (``C (S, 3)``,
     ``B (L, 3)``: scratch, the sphere centres and the links' bounding-sphere centres), or
-    ``bound`` where no pair is closer than ``bound`` (``inf``: always the distance).
+    ``bound`` where no pair is closer than ``bound`` (``inf``: always the distance); with
+    ``stop``, the first distance found below ``bound`` (only whether there is one is wanted).
 
     A pair's distance is computed only where a lower bound of it is below the smallest so far,
     so the minimum is the same as over every pair: a link against an obstacle is skipped where
@@ -211,6 +212,8 @@ def _min_distance(R, t, frame, centre, radius, pi, pj, kind, oR, ot, osize, firs
                 if ko == 0 and max(max(abs(x) - s0, abs(y) - s1), abs(z) - s2) - radius[s] >= best:
                     continue
                 best = min(best, _sdf(ko, x, y, z, s0, s1, s2) - radius[s])
+                if stop and best < bound:
+                    return best
     for lp in range(lpair.shape[0]):
         la, lb = lpair[lp, 0], lpair[lp, 1]
         if _norm3(B[la, 0] - B[lb, 0], B[la, 1] - B[lb, 1], B[la, 2] - B[lb, 2]) - lradius[la] \
@@ -225,6 +228,8 @@ def _min_distance(R, t, frame, centre, radius, pi, pj, kind, oR, ot, osize, firs
             if x * x + y * y + z * z >= lim * lim:
                 continue
             best = min(best, _norm3(x, y, z) - radius[i] - radius[j])
+            if stop and best < bound:
+                return best
     return best
 
 
@@ -261,7 +266,7 @@ def verdict(Q, off, axes, rev, frame, centre, radius, pi, pj, kind, oR, ot, osiz
     for r in range(Q.shape[0]):
         _frames(Q[r], off, axes, rev, R, t)
         if _min_distance(R, t, frame, centre, radius, pi, pj, kind, oR, ot, osize, first, lframe,
-                         lcentre, lradius, lpair, lpfirst, C, B, bound) >= bound:
+                         lcentre, lradius, lpair, lpfirst, C, B, bound, True) >= bound:
             out[r] = 1
             continue
         out[r] = 0
@@ -359,9 +364,10 @@ def walk_batch(Q0, T, off, axes, rev, tail, lo, hi, frame, centre, radius, pi, p
                             v += J[a, k] * e[a]
                         q[way, k] = min(max(q[way, k] - v, lo[k]), hi[k])
                 _frames(q[way], off, axes, rev, R, t)
+                # the distance where it is negative, else 0: a point >= 0 ends the walk, so
+                # only a negative one's value is compared
                 dist = _min_distance(R, t, frame, centre, radius, pi, pj, kind, oR, ot, osize,
-                                     first, lframe, lcentre, lradius, lpair, lpfirst, C, B,
-                                     np.inf)
+                                     first, lframe, lcentre, lradius, lpair, lpfirst, C, B, 0.0)
                 if dist > score:
                     score = dist
                     for j in range(d):
