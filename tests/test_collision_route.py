@@ -62,9 +62,9 @@ def test_the_route_gives_the_ordinary_answers(shelf, targets, dtype):
     assert float(fast_ok.double().mean()) >= 0.99
 
 
-def test_the_route_resumes_past_colliding_candidates(shelf, targets):
-    """Some best heads' refinements reach the pose but collide: the route moves on to later
-    candidates for them (other heads, restarts), and every answer it calls ok is free."""
+def _best_heads_colliding(shelf, targets):
+    """``(plan, route, C, T, colliding)``: every head's answer ``C`` to ``targets`` (``T``, as
+    numpy) and where the best head's refinement reaches the pose but collides."""
     plan = shelf._plan()
     route = collision_route.route(plan)
     with torch.no_grad():
@@ -73,7 +73,13 @@ def test_the_route_resumes_past_colliding_candidates(shelf, targets):
     T = np.ascontiguousarray(targets.numpy())
     span = np.tile(np.array([[0, 1]], dtype=np.int64), (len(C), 1))
     Q, reach, _ = plan.answer(C, T, np.float64, True, span)
-    colliding = reach & ~route.free(Q, T)
+    return plan, route, C, T, reach & ~route.free(Q, T)
+
+
+def test_the_route_resumes_past_colliding_candidates(shelf, targets):
+    """Some best heads' refinements reach the pose but collide: the route moves on to later
+    candidates for them (other heads, restarts), and every answer it calls ok is free."""
+    plan, route, C, T, colliding = _best_heads_colliding(shelf, targets)
     assert colliding.sum() >= 5  # the best head alone would lose these
     Q2, ok2 = route.answer(C, T, np.float64, True)
     assert ok2[colliding].mean() >= 0.9
@@ -299,15 +305,8 @@ def test_a_stage_tried_all_at_once_answers_as_one_candidate_at_a_time(shelf, tar
                                                                       monkeypatch):
     """Targets whose best head collides, a few at a time (``AT_ONCE``: their other heads in one
     call) and all at once with one pass a candidate: the same answers and ok flags."""
-    plan = shelf._plan()
-    route = collision_route.route(plan)
-    with torch.no_grad():
-        cand = shelf.propose_many(targets, shelf.heads)
-    C = np.ascontiguousarray(cand.numpy())
-    T = np.ascontiguousarray(targets.numpy())
-    span = np.tile(np.array([[0, 1]], dtype=np.int64), (len(C), 1))
-    Q, reach, _ = plan.answer(C, T, np.float64, True, span)
-    rows = np.nonzero(reach & ~route.free(Q, T))[0][:12]
+    plan, route, C, T, colliding = _best_heads_colliding(shelf, targets)
+    rows = np.nonzero(colliding)[0][:12]
     assert len(rows) >= 5
     passes = []
     answer = plan.answer

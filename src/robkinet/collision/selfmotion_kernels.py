@@ -234,16 +234,21 @@ def _min_distance(R, t, frame, centre, radius, pi, pj, kind, oR, ot, osize, firs
 
 
 @numba.njit(**_OPTIONS)
+def _workspace(d, spheres, links):
+    """Scratch of the sphere model's distances: the frames ``R (d + 1, 3, 3)``, ``t (d + 1,
+    3)``, the sphere centres ``C (spheres, 3)`` and the links' bounding-sphere centres ``B
+    (links, 3)``."""
+    return (np.empty((d + 1, 3, 3)), np.empty((d + 1, 3)), np.empty((spheres, 3)),
+            np.empty((links, 3)))
+
+
+@numba.njit(**_OPTIONS)
 def min_distance(Q, off, axes, rev, frame, centre, radius, pi, pj, kind, oR, ot, osize, first,
                  lframe, lcentre, lradius, lpair, lpfirst, out):
     """``out (n,)``: the sphere model's smallest signed distance at each row of ``Q (n, d)``
     (the arrays of :func:`robkinet.collision.selfmotion.kernel_arrays`, less the tail and the
     limits)."""
-    d = Q.shape[1]
-    R = np.empty((d + 1, 3, 3))
-    t = np.empty((d + 1, 3))
-    C = np.empty((centre.shape[0], 3))
-    B = np.empty((lframe.shape[0], 3))
+    R, t, C, B = _workspace(Q.shape[1], centre.shape[0], lframe.shape[0])
     for r in range(Q.shape[0]):
         _frames(Q[r], off, axes, rev, R, t)
         out[r] = _min_distance(R, t, frame, centre, radius, pi, pj, kind, oR, ot, osize, first,
@@ -258,11 +263,7 @@ def verdict(Q, off, axes, rev, frame, centre, radius, pi, pj, kind, oR, ot, osiz
     ``bound`` (a pair whose lower bound is ``>= bound`` is never computed), -1 where a sphere's
     inner ball overlaps an obstacle by more than ``depth`` (a link whose bounding sphere is
     clear of it is skipped: its balls are too), else 0."""
-    d = Q.shape[1]
-    R = np.empty((d + 1, 3, 3))
-    t = np.empty((d + 1, 3))
-    C = np.empty((centre.shape[0], 3))
-    B = np.empty((lframe.shape[0], 3))
+    R, t, C, B = _workspace(Q.shape[1], centre.shape[0], lframe.shape[0])
     for r in range(Q.shape[0]):
         _frames(Q[r], off, axes, rev, R, t)
         if _min_distance(R, t, frame, centre, radius, pi, pj, kind, oR, ot, osize, first, lframe,
