@@ -188,6 +188,24 @@ def test_the_kernel_is_the_torch_walk(shelf, colliding):
     assert selfmotion.walk_compiled(shelf.scenario.spheres, q0[:0].numpy(), T[:0].numpy()).shape == (0, 7)
 
 
+def test_the_kernel_s_null_vector_is_the_signed_minors_one():
+    """``_null`` (one LU and a solve) gives the signed-minors vector ``n_i = (-1)^i det J_{-i}``
+    normalised, with its sign, also where ``J``'s first six columns are singular (its
+    fallback), and ``J n = 0``."""
+    from robkinet.collision import selfmotion_kernels as k
+
+    rng = np.random.default_rng(0)
+    M, n, piv = np.empty((6, 6)), np.empty(7), np.empty(6, dtype=np.int64)
+    for trial in range(300):
+        J = rng.normal(size=(6, 7)) * rng.uniform(0.01, 1.0, 7)
+        if trial % 10 == 0:
+            J[:, 3] = 2.0 * J[:, 2]  # the first six columns singular, J of full rank
+        minors = np.array([(-1) ** i * np.linalg.det(np.delete(J, i, 1)) for i in range(7)])
+        k._null(J, M, n, piv)
+        assert np.abs(n - minors / np.linalg.norm(minors)).max() < 1e-9
+        assert np.abs(J @ n).max() < 1e-9
+
+
 def test_the_kernel_s_sphere_distances_are_the_model_s_for_every_obstacle_kind(shelf):
     """The kernel's smallest signed distance (self pairs and every obstacle: box, sphere,
     capsule, cylinder, its bounds skipping only pairs that cannot be the smallest) is the torch

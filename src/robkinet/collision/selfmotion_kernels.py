@@ -126,7 +126,34 @@ def _solve(A, piv, b):
 
 @numba.njit(**_OPTIONS)
 def _null(J, M, n, piv):
-    """``n (7,)``: the unit null vector of ``J (6, 7)`` from its signed minors (``M``: 6 x 6 scratch)."""
+    """``n (7,)``: the unit null vector of ``J (6, 7)`` from its signed minors, ``n_i = (-1)^i
+    det J_{-i}`` normalised (``M``: 6 x 6 scratch). By Cramer's rule that is ``det(J_{-6}) (-x,
+    1)`` with ``J_{-6} x = J[:, 6]``: one LU and one solve (~0.4 µs) instead of seven
+    determinants (~1.9 µs); where ``J_{-6}`` is singular or nearly (``|x| > 1e6``), the seven."""
+    for r in range(6):
+        for c in range(6):
+            M[r, c] = J[r, c]
+    det = _lu(M, piv)
+    if det != 0.0:
+        for r in range(6):
+            n[r] = J[r, 6]
+        _solve(M, piv, n[:6])
+        norm = 1.0
+        for r in range(6):
+            norm += n[r] * n[r]
+        norm = math.sqrt(norm)
+        if norm < 1e6:
+            s = 1.0 if det > 0.0 else -1.0
+            for r in range(6):
+                n[r] = -s * n[r] / norm
+            n[6] = s / norm
+            return
+    _null_minors(J, M, n, piv)
+
+
+@numba.njit(**_OPTIONS)
+def _null_minors(J, M, n, piv):
+    """:func:`_null` from the seven signed 6 x 6 minors."""
     norm = 0.0
     for i in range(7):
         for r in range(6):
