@@ -169,8 +169,10 @@ class CollisionRoute:
         # is kept if it passes (as refine_answers keeps an original that passes)
         best = hit[which[hit] == 0]
         if len(best):
-            # the best head as proposed, and whether it passes the check without collisions
-            B, raw_ok, _ = plan.answer(C[best], T[best], npdt, False, self._span(len(best), 0, 1))
+            # the best head as proposed (the first pass's ranking), and whether it passes the
+            # check without collisions: that head alone, not all of them ranked again
+            head = C[best, orders[best, 0]][:, None]
+            B, raw_ok, _ = plan.answer(head, T[best], npdt, False, self._span(len(best), 0, 1))
             refined = ~(Q[best] == B).all(1)  # (not the head as proposed, kept by the kernel)
             best, B, raw_ok = best[refined], B[refined], raw_ok[refined]
             hits.add(best, np.zeros(len(best), dtype=np.int64), Q[best])
