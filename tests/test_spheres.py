@@ -281,6 +281,23 @@ def test_sphere_distances_to_obstacles_are_coal_s(robot, model):
         assert worst < 1e-9 and inside > 20, o.type
 
 
+def test_a_pose_rigid_to_the_tolerance_is_one_obstacle_for_coal_and_the_spheres(robot, model):
+    """A pose whose rotation is orthonormal only to ~1e-5 (accepted: POSE_TOLERANCE): coal's
+    placement and the sphere model's obstacle are the same rigid pose, to rounding."""
+    c, s_ = math.cos(0.5), math.sin(0.5)
+    pose = tr(0.5, -0.1, 0.4)
+    pose[:3, :3] = torch.tensor([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]], dtype=torch.float64)
+    pose[0, :3] *= 1.0 + 3e-5  # within the tolerance, not rigid
+    checker = CollisionChecker.for_robot(robot, Scene([Obstacle.box([0.2, 0.3, 0.02], pose)]))
+    spheres = SphereModel(robot, checker, spheres=model.spheres)
+    placement = checker.geometry_model.geometryObjects[-1].placement
+    R, t = np.array(placement.rotation), np.array(placement.translation)
+    arrays = spheres.kernel_arrays()
+    assert np.abs(arrays[6][0] - R).max() < 1e-12 and np.abs(arrays[7][0] - t).max() < 1e-12
+    assert np.abs(R.T @ R - np.eye(3)).max() < 1e-12
+    assert np.abs(pose[:3, :3].numpy() - R).max() > 1e-6  # (the given pose was not rigid)
+
+
 # -- agreement with the exact checker ---------------------------------------------------------
 
 def test_sphere_free_is_exact_free_and_sphere_distance_is_no_larger(model, checker, robot):

@@ -404,9 +404,8 @@ class CollisionChecker:
     def _add_obstacles(self, n_robot: int) -> None:
         pin, geom = _pin(), self.geometry_model
         for i, obstacle in enumerate(self.scene):
-            T = np.array(obstacle.pose)
-            U, _, Vt = np.linalg.svd(T[:3, :3])  # the nearest rotation (the pose is rigid to 1e-4)
-            placement = pin.SE3(U @ Vt, T[:3, 3])
+            T = obstacle.matrix().numpy()  # (its rotation block made exactly rigid)
+            placement = pin.SE3(T[:3, :3].copy(), T[:3, 3].copy())
             k = geom.addGeometryObject(pin.GeometryObject(obstacle.label(i), 0, 0, placement,
                                                           obstacle_shape(obstacle)))
             for a in range(n_robot):

@@ -121,8 +121,16 @@ class Obstacle:
         return out
 
     def matrix(self, dtype: torch.dtype = torch.float64) -> torch.Tensor:
-        """The pose as a tensor ``(4, 4)``."""
-        return torch.tensor(self.pose, dtype=dtype)
+        """The pose as a tensor ``(4, 4)``: the one given where its rotation block is rigid to
+        1e-12, else with the nearest rotation to it (a pose is accepted rigid to
+        :data:`POSE_TOLERANCE`). Every model of the obstacle takes this pose (coal's, the sphere
+        model's, the drawings), so that they agree to rounding."""
+        T = np.array(self.pose, dtype=np.float64)
+        R = T[:3, :3]
+        if np.abs(R.T @ R - np.eye(3)).max() > 1e-12:
+            U, _, Vt = np.linalg.svd(R)
+            T[:3, :3] = U @ Vt
+        return torch.tensor(T, dtype=dtype)
 
     def label(self, index: int) -> str:
         """``"obstacle INDEX (TYPE)"``, the name collision results use."""
