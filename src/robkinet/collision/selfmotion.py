@@ -54,8 +54,8 @@ DAMPING = 1e-6
 #: (far above coal's GJK tolerance and the kinematics' rounding)
 CERTAIN = 1e-6
 #: how deep (m) a sphere's inner ball must overlap an obstacle for :func:`verdicts` to call the
-#: row colliding by the exact check: above coal's GJK tolerance, the kinematics' rounding and
-#: the obstacles' poses' (coal takes the nearest rotation of a pose rigid to 1e-4)
+#: row colliding by the exact check: far above coal's GJK tolerance and the kinematics'
+#: rounding (coal and the sphere model take the same obstacle poses, ``Obstacle.matrix``)
 DEEP = 1e-3
 
 
