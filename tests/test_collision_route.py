@@ -62,15 +62,20 @@ def test_the_route_gives_the_ordinary_answers(shelf, targets, dtype):
     assert float(fast_ok.double().mean()) >= 0.99
 
 
-def _best_heads_colliding(shelf, targets):
-    """``(plan, route, C, T, colliding)``: every head's answer ``C`` to ``targets`` (``T``, as
-    numpy) and where the best head's refinement reaches the pose but collides."""
-    plan = shelf._plan()
-    route = collision_route.route(plan)
+def _proposals(shelf, targets):
+    """``(C, T)``: every head's answer to ``targets`` and the targets, as the kernels take
+    them (numpy)."""
     with torch.no_grad():
         cand = shelf.propose_many(targets, shelf.heads)
-    C = np.ascontiguousarray(cand.numpy())
-    T = np.ascontiguousarray(targets.numpy())
+    return np.ascontiguousarray(cand.numpy()), np.ascontiguousarray(targets.numpy())
+
+
+def _best_heads_colliding(shelf, targets):
+    """``(plan, route, C, T, colliding)``: :func:`_proposals` and where the best head's
+    refinement reaches the pose but collides."""
+    plan = shelf._plan()
+    route = collision_route.route(plan)
+    C, T = _proposals(shelf, targets)
     span = np.tile(np.array([[0, 1]], dtype=np.int64), (len(C), 1))
     Q, reach, _ = plan.answer(C, T, np.float64, True, span)
     return plan, route, C, T, reach & ~route.free(Q, T)
@@ -299,10 +304,7 @@ def test_a_resumed_target_keeps_the_ranking_of_its_first_pass(shelf, targets):
     resumed with its own ranking answers as one ranked afresh; with another ranking,
     differently), and not read for a target that starts at its best head."""
     plan = shelf._plan()
-    with torch.no_grad():
-        cand = shelf.propose_many(targets, shelf.heads)
-    C = np.ascontiguousarray(cand.numpy())
-    T = np.ascontiguousarray(targets.numpy())
+    C, T = _proposals(shelf, targets)
     n, h = C.shape[:2]
     orders = np.full((n, h), -1, dtype=np.int64)
     first = plan.answer(C, T, np.float64, True, None, orders)

@@ -131,11 +131,13 @@ def kernel_arrays(model: SphereModel) -> tuple:
 _cache: dict = {}
 
 
-def _arrays(model: SphereModel) -> tuple:
+def _constants(model: SphereModel) -> tuple:
+    """``(kernel_arrays(model), inner radii (S,) float64)``, made once per model."""
     key = id(model)
     got = _cache.get(key)
     if got is None or got[0] is not model:
-        got = _cache[key] = (model, kernel_arrays(model))
+        inner = model.inner.double().contiguous().numpy()
+        got = _cache[key] = (model, (kernel_arrays(model), inner))
     return got[1]
 
 
@@ -151,19 +153,12 @@ def verdicts(model: SphereModel, q):
 
     from . import selfmotion_kernels as k
 
-    a = _arrays(model)
+    a, inner = _constants(model)
     out = np.empty(len(q), dtype=np.int8)
     if len(q):
-        k.verdict(np.ascontiguousarray(q, dtype=np.float64), a[0], a[1], a[2], *a[6:],
-                  _inner(model), CERTAIN, DEEP, out)
+        k.verdict(np.ascontiguousarray(q, dtype=np.float64), a[0], a[1], a[2], *a[6:], inner,
+                  CERTAIN, DEEP, out)
     return out
-
-
-def _inner(model: SphereModel):
-    got = _cache.get(("inner", id(model)))
-    if got is None or got[0] is not model:
-        got = _cache[("inner", id(model))] = (model, model.inner.double().contiguous().numpy())
-    return got[1]
 
 
 def walk_compiled(model: SphereModel, q0, T):
@@ -176,6 +171,6 @@ def walk_compiled(model: SphereModel, q0, T):
     out = np.empty((len(q0), 7))
     if len(q0):
         k.walk_batch(np.ascontiguousarray(q0, dtype=np.float64),
-                     np.ascontiguousarray(T, dtype=np.float64), *_arrays(model),
+                     np.ascontiguousarray(T, dtype=np.float64), *_constants(model)[0],
                      STEP, STEPS, CORRECTIONS, DAMPING, out)
     return out

@@ -282,45 +282,52 @@ def min_distance(Q, off, axes, rev, frame, centre, radius, pi, pj, kind, oR, ot,
                                lframe, lcentre, lradius, lpair, lpfirst, C, B, np.inf)
 
 
+@numba.njit(inline="always", **_OPTIONS)
+def _in_obstacle(oR, ot, o, p0, p1, p2):
+    """The point ``(p0, p1, p2)`` in obstacle ``o``'s frame."""
+    u0, u1, u2 = p0 - ot[o, 0], p1 - ot[o, 1], p2 - ot[o, 2]
+    return (u0 * oR[o, 0, 0] + u1 * oR[o, 1, 0] + u2 * oR[o, 2, 0],
+            u0 * oR[o, 0, 1] + u1 * oR[o, 1, 1] + u2 * oR[o, 2, 1],
+            u0 * oR[o, 0, 2] + u1 * oR[o, 1, 2] + u2 * oR[o, 2, 2])
+
+
+@numba.njit(**_OPTIONS)
+def _inner_overlaps(C, B, kind, oR, ot, osize, first, lradius, inner, depth):
+    """Whether a sphere's inner ball (centres ``C``, the links' bounding centres ``B``: the
+    row's, from :func:`_min_distance`) overlaps an obstacle by more than ``depth`` (a link
+    whose bounding sphere is clear of it is skipped: its balls are too)."""
+    for o in range(kind.shape[0]):
+        ko, s0, s1, s2 = kind[o], osize[o, 0], osize[o, 1], osize[o, 2]
+        for li in range(B.shape[0]):
+            x, y, z = _in_obstacle(oR, ot, o, B[li, 0], B[li, 1], B[li, 2])
+            if _sdf(ko, x, y, z, s0, s1, s2) >= lradius[li]:
+                continue
+            for s in range(first[li], first[li + 1]):
+                if inner[s] <= depth:
+                    continue
+                x, y, z = _in_obstacle(oR, ot, o, C[s, 0], C[s, 1], C[s, 2])
+                if _sdf(ko, x, y, z, s0, s1, s2) < inner[s] - depth:
+                    return True
+    return False
+
+
 @numba.njit(nogil=True, **_OPTIONS)
 def verdict(Q, off, axes, rev, frame, centre, radius, pi, pj, kind, oR, ot, osize, first,
             lframe, lcentre, lradius, lpair, lpfirst, inner, bound, depth, out):
     """``out (n,)`` int8 at each row of ``Q (n, d)`` (:func:`min_distance`'s arrays, then each
     sphere's inner radius ``inner (S,)``): 1 where no pair of the sphere model is closer than
     ``bound`` (a pair whose lower bound is ``>= bound`` is never computed), -1 where a sphere's
-    inner ball overlaps an obstacle by more than ``depth`` (a link whose bounding sphere is
-    clear of it is skipped: its balls are too), else 0."""
+    inner ball overlaps an obstacle by more than ``depth`` (:func:`_inner_overlaps`), else 0."""
     R, t, C, B = _workspace(Q.shape[1], centre.shape[0], lframe.shape[0])
     for r in range(Q.shape[0]):
         _frames(Q[r], off, axes, rev, R, t)
         if _min_distance(R, t, frame, centre, radius, pi, pj, kind, oR, ot, osize, first, lframe,
                          lcentre, lradius, lpair, lpfirst, C, B, bound, True) >= bound:
             out[r] = 1
-            continue
-        out[r] = 0
-        for o in range(kind.shape[0]):  # (C, B: the row's centres, from _min_distance)
-            ko, s0, s1, s2 = kind[o], osize[o, 0], osize[o, 1], osize[o, 2]
-            for li in range(lframe.shape[0]):
-                u0, u1, u2 = B[li, 0] - ot[o, 0], B[li, 1] - ot[o, 1], B[li, 2] - ot[o, 2]
-                x = u0 * oR[o, 0, 0] + u1 * oR[o, 1, 0] + u2 * oR[o, 2, 0]
-                y = u0 * oR[o, 0, 1] + u1 * oR[o, 1, 1] + u2 * oR[o, 2, 1]
-                z = u0 * oR[o, 0, 2] + u1 * oR[o, 1, 2] + u2 * oR[o, 2, 2]
-                if _sdf(ko, x, y, z, s0, s1, s2) >= lradius[li]:
-                    continue
-                for s in range(first[li], first[li + 1]):
-                    if inner[s] <= depth:
-                        continue
-                    u0, u1, u2 = C[s, 0] - ot[o, 0], C[s, 1] - ot[o, 1], C[s, 2] - ot[o, 2]
-                    x = u0 * oR[o, 0, 0] + u1 * oR[o, 1, 0] + u2 * oR[o, 2, 0]
-                    y = u0 * oR[o, 0, 1] + u1 * oR[o, 1, 1] + u2 * oR[o, 2, 1]
-                    z = u0 * oR[o, 0, 2] + u1 * oR[o, 1, 2] + u2 * oR[o, 2, 2]
-                    if _sdf(ko, x, y, z, s0, s1, s2) < inner[s] - depth:
-                        out[r] = -1
-                        break
-                if out[r] < 0:
-                    break
-            if out[r] < 0:
-                break
+        elif _inner_overlaps(C, B, kind, oR, ot, osize, first, lradius, inner, depth):
+            out[r] = -1
+        else:
+            out[r] = 0
 
 
 @numba.njit(nogil=True, **_OPTIONS)

@@ -690,11 +690,12 @@ class SphereModel:
             **self._obstacle_buffers(),
         }
         # each sphere's inner ball: about its centre, inside one of its link's solids
-        geoms = checker.link_geometries
-        self.inner = torch.from_numpy(np.concatenate([
-            np.max([np.zeros(ls.count)] + [inner_radius(g, ls.centres.double().numpy())
-                                           for g in geoms.get(link, ())], axis=0)
-            for link, ls in self.spheres.items()]))
+        geoms, inner = checker.link_geometries, []
+        for link, ls in self.spheres.items():
+            centres = ls.centres.double().numpy()
+            inner.append(np.max([np.zeros(ls.count)] + [inner_radius(g, centres)
+                                                        for g in geoms.get(link, ())], axis=0))
+        self.inner = torch.from_numpy(np.concatenate(inner))
         self._cache: dict = {}
 
     # -- set-up -----------------------------------------------------------------------------
