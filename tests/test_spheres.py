@@ -128,12 +128,16 @@ def _on_primitive(kind, g, n, rng):
     return x @ P[:3, :3].T + P[:3, 3]
 
 
-@pytest.mark.parametrize("kind, fields", [
+#: one primitive of each kind, with its fields
+PRIMITIVES = [
     ("box", {"size": torch.tensor([0.3, 0.1, 0.05], dtype=torch.float64)}),
     ("sphere", {"radius": 0.05}),
     ("capsule", {"radius": 0.04, "length": 0.3}),
     ("cylinder", {"radius": 0.05, "length": 0.2}),
-])
+]
+
+
+@pytest.mark.parametrize("kind, fields", PRIMITIVES)
 def test_fit_contains_each_primitive(kind, fields):
     g = _primitive(kind, **fields)
     s = fit_spheres([g], count=4)
@@ -146,12 +150,7 @@ def test_fit_contains_each_primitive(kind, fields):
         fit_spheres([g], count=0)
 
 
-@pytest.mark.parametrize("kind, fields", [
-    ("box", {"size": torch.tensor([0.3, 0.1, 0.05], dtype=torch.float64)}),
-    ("sphere", {"radius": 0.05}),
-    ("capsule", {"radius": 0.04, "length": 0.3}),
-    ("cylinder", {"radius": 0.05, "length": 0.2}),
-])
+@pytest.mark.parametrize("kind, fields", PRIMITIVES)
 def test_inner_balls_lie_inside_each_primitive_and_touch_its_surface(kind, fields):
     """``inner_radius``: the ball about a point never crosses the primitive's surface (dense
     points on it), reaches it (to 2 mm), and is 0 outside."""
