@@ -1,14 +1,20 @@
 """Collision-free sampling, measured: runs trained with and without the sphere model's collision
 cost, on the same held-out targets, judged by the exact check (Pinocchio + coal).
 
-For each run: the share of answers that are collision-free (exact), and that pass every
-constraint (1 mm, 1°, limits, no collision), raw and with ``sample(refine=True)``; the mean
-position error; the seconds per target; and how the sphere model and the exact check disagree
-on the raw answers (sphere-free but exact-colliding must be ~0: the spheres contain the robot).
+For each run: where its training took the collision cost (``collision_at``); the share of
+answers that are collision-free (exact), and that pass every constraint (1 mm, 1°, limits, no
+collision), raw and with ``sample(refine=True)``; the share whose raw answer, refined for the pose
+alone (:func:`robkinet.refine.refine`), passes every constraint (what ``sample(refine=True)``
+tries first: every target that fails it goes on to the other heads, the walks and the
+restarts, which is where its time goes); the mean position error; the seconds per target; and
+how the sphere model and the exact check disagree on the raw answers (sphere-free but
+exact-colliding must be ~0: the spheres contain the robot).
 
     python benchmarks/collision_free.py --runs runs/shelf/with runs/shelf/without \\
         --targets 2000 --out results/benchmarks/collision_free.md
     python benchmarks/collision_free.py --pretrained panda-shelf --targets 2000 --seed 20260002
+    python benchmarks/collision_free.py --runs OLD_SHIPPED_DIR --pretrained panda-shelf \
+        --targets 2000 --out results/benchmarks/collision_free_step.md
 """
 
 from __future__ import annotations
@@ -20,13 +26,16 @@ from pathlib import Path
 import torch
 
 import robkinet as rk
+from robkinet import refine as refinement
 from robkinet.scenarios import HELD_OUT_SEED
 
 
 def _row(label: str, sampler, T: torch.Tensor) -> dict:
     scn = sampler.scenario
-    out = {"run": label, "collision_weight": sampler.config.collision_weight}
+    out = {"run": label, "collision_weight": sampler.config.collision_weight,
+           "collision_at": sampler.config.collision_at}
     for refine in (False, True):
+        sampler.sample(T[:2], refine=refine)  # untimed: the first call builds the fast path
         t0 = time.perf_counter()
         q, ok = sampler.sample(T, refine=refine)
         seconds = time.perf_counter() - t0
@@ -41,18 +50,21 @@ def _row(label: str, sampler, T: torch.Tensor) -> dict:
             exact_free = res.collision_free
             out["sphere_free_exact_colliding"] = float((sphere_free & ~exact_free).double().mean())
             out["sphere_colliding_exact_free"] = float((~sphere_free & exact_free).double().mean())
+            out["first_ok"] = float(scn.check(refinement.refine(scn, q, T), T).ok.double().mean())
     return out
 
 
 def _markdown(rows: list[dict], n: int, seed: int) -> str:
     head = (f"{n} held-out targets (seed {seed}); exact check = Pinocchio + coal, "
             "1 mm / 1 deg / limits / no collision\n\n"
-            "| run | collision weight | collision-free raw | refined | all constraints raw | refined "
+            "| run | collision weight | collision at | collision-free raw | refined "
+            "| all constraints raw | raw refined for the pose alone | refined "
             "| mean mm raw | refined | us/target raw | refined | sphere-free & exact-colliding "
-            "| sphere-colliding & exact-free |\n" + "|---" * 12 + "|\n")
+            "| sphere-colliding & exact-free |\n" + "|---" * 14 + "|\n")
     return head + "".join(
-        f"| {r['run']} | {r['collision_weight']:g} | {100 * r['raw_free']:.2f} % | "
-        f"{100 * r['refined_free']:.2f} % | {100 * r['raw_ok']:.2f} % | {100 * r['refined_ok']:.2f} % | "
+        f"| {r['run']} | {r['collision_weight']:g} | {r['collision_at']} | "
+        f"{100 * r['raw_free']:.2f} % | {100 * r['refined_free']:.2f} % | {100 * r['raw_ok']:.2f} % | "
+        f"{100 * r['first_ok']:.2f} % | {100 * r['refined_ok']:.2f} % | "
         f"{r['raw_mean_mm']:.2f} | {r['refined_mean_mm']:.3f} | {r['raw_us']:.0f} | "
         f"{r['refined_us']:.0f} | {100 * r['sphere_free_exact_colliding']:.2f} % | "
         f"{100 * r['sphere_colliding_exact_free']:.2f} % |\n" for r in rows)

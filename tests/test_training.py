@@ -101,6 +101,8 @@ def test_config_validation():
         rk.TrainConfig(epochs=0)
     with pytest.raises(rk.InvalidInputError, match="loss: unknown value"):
         rk.TrainConfig(loss="l7")
+    with pytest.raises(rk.InvalidInputError, match="collision_at: unknown value 'after'"):
+        rk.TrainConfig(collision_at="after")
     with pytest.raises(rk.InvalidInputError, match="unknown config fields: nope"):
         rk.TrainConfig().replace(nope=1)
 
@@ -114,3 +116,41 @@ def test_stop_at_drp_ends_early_and_stays_resumable(tmp_path):
     assert h[-1]["epoch"] == first < 6 and not (tmp_path / MODEL).exists()
     h2 = rk.fit(rk.make_sampler("robkinet"), scn, cfg, out_dir=tmp_path, resume=True, progress=False)
     assert h2[-1]["epoch"] == 6 and (tmp_path / MODEL).exists()
+
+
+def test_init_starts_from_another_runs_weights_and_records_them(tmp_path):
+    import hashlib
+
+    scn = rk.scenario("planar2")
+    first = rk.make_sampler("robkinet")
+    h1 = rk.fit(first, scn, TINY, out_dir=tmp_path / "a", progress=False)
+    second = rk.make_sampler("robkinet")
+    h2 = rk.fit(second, scn, TINY.replace(init=str(tmp_path / "a"), epochs=1, lr=1e-4),
+                out_dir=tmp_path / "b", progress=False)
+    # epoch 0 of the second run evaluates the first run's final weights, not a fresh network
+    assert h2[0]["mean_error_m"] == pytest.approx(h1[-1]["mean_error_m"], rel=1e-6)
+    assert h2[0]["mean_error_m"] < 0.5 * h1[0]["mean_error_m"]
+    info = json.loads((tmp_path / "b" / CONFIG).read_text())
+    assert info["config"]["init"] == str(tmp_path / "a")
+    sha = hashlib.sha256((tmp_path / "a" / MODEL).read_bytes()).hexdigest()
+    assert info["init_run"]["weights_sha256"] == sha
+    assert info["init_run"]["command"] == json.loads((tmp_path / "a" / CONFIG).read_text())["command"]
+    # a fresh run's config names no init
+    assert "init_run" not in json.loads((tmp_path / "a" / CONFIG).read_text())
+
+
+def test_a_bad_init_is_one_clear_error_and_writes_nothing(tmp_path):
+    scn = rk.scenario("planar2")
+    for init, words in (("nonesuch", "neither a run directory nor a shipped sampler"),
+                        ("planar2", "does not fit this run's (.*body\\.")):
+        out = tmp_path / init
+        with pytest.raises(rk.InvalidInputError, match=words.replace("(", r"\(", 1)):
+            rk.fit(rk.make_sampler("robkinet"), scn, TINY.replace(init=init), out_dir=out,
+                   progress=False)
+        assert not out.exists()
+    rk.fit(rk.make_sampler("ann"), scn, TINY.replace(method="ann", epochs=1),
+           out_dir=tmp_path / "ann", progress=False)
+    with pytest.raises(rk.InvalidInputError,
+                       match="holds a sampler of method 'ann'; this run trains 'robkinet'"):
+        rk.fit(rk.make_sampler("robkinet"), scn, TINY.replace(init=str(tmp_path / "ann")),
+               progress=False)

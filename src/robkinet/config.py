@@ -49,6 +49,12 @@ class TrainConfig:
     collision_weight: float = _f(1.0, "robkinet: weight of the sphere model's collision cost "
                                  "(m of penetration below the margin per m of position error) "
                                  "where the scenario has a collision model; 0 turns it off")
+    collision_at: str = _f("answer", "robkinet: where the collision cost is taken: answer | step "
+                           "(after one damped Newton step towards the target, about where "
+                           "refinement takes the answer: trains answers whose refinement stays "
+                           "clear) | both")
+    init: str = _f("", "start from the network weights of this run directory or shipped sampler "
+                   "(same network shape) instead of a fresh initialisation; '' = fresh")
     loss: str = _f("tail", "task loss: distance | squared | huber | tail (see methods.robkinet.task_loss)")
     n_train: int = _f(30_000, "training targets")
     redraw_targets: bool = _f(False, "draw new training targets every epoch instead of a fixed set")
@@ -90,7 +96,8 @@ class TrainConfig:
             raise InvalidInputError(f"lr: expected > 0, got {self.lr}")
         for name, valid in (("lr_schedule", ("constant", "cosine")),
                             ("loss", ("distance", "squared", "huber", "tail")),
-                            ("bound", ("sin", "tanh", "clamp"))):
+                            ("bound", ("sin", "tanh", "clamp")),
+                            ("collision_at", ("answer", "step", "both"))):
             if getattr(self, name) not in valid:
                 raise InvalidInputError(
                     f"{name}: unknown value {getattr(self, name)!r}; valid: {', '.join(valid)}")

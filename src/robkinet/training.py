@@ -70,8 +70,8 @@ def git_commit() -> str:
     return (sha + ("+dirty" if dirty else "")) if sha else "unknown"
 
 
-def _run_info(config: TrainConfig) -> dict:
-    return {
+def _run_info(config: TrainConfig, init: dict | None = None) -> dict:
+    info = {
         "config": config.to_dict(),
         "seed": config.seed,
         "git_commit": git_commit(),
@@ -81,6 +81,48 @@ def _run_info(config: TrainConfig) -> dict:
         "python": platform.python_version(),
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
+    if init is not None:
+        info["init_run"] = init
+    return info
+
+
+def _initialise_from(sampler, source: str) -> dict:
+    """Load the network weights of ``source`` (``TrainConfig.init``: a run directory, else a
+    shipped sampler's name) into ``sampler``; returns where they came from (recorded in the
+    run's ``config.json`` as ``init_run``: the source, its stored command and creation time,
+    and the SHA-256 of its weights' file)."""
+    import hashlib
+    import json
+
+    from .pretrained import PRETRAINED_NAMES, pretrained_dir
+
+    path = Path(source).expanduser()
+    if path.is_dir():
+        where = path
+    elif source in PRETRAINED_NAMES:
+        where = pretrained_dir(source)
+    else:
+        raise InvalidInputError(f"init: {source!r} is neither a run directory nor a shipped "
+                                f"sampler (shipped: {', '.join(PRETRAINED_NAMES)})")
+    src = load_run(where)
+    if type(src) is not type(sampler):
+        raise InvalidInputError(f"init: {source} holds a sampler of method {src.name!r}; this "
+                                f"run trains {sampler.name!r}")
+    try:
+        sampler.load_state_dict(src.model_state())
+    except (RuntimeError, KeyError) as exc:  # torch's first line is a heading: name the layer
+        lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()] or [type(exc).__name__]
+        raise InvalidInputError(f"init: {source}'s network does not fit this run's "
+                                f"({lines[min(1, len(lines) - 1)].rstrip('.')})") from None
+    weights = where / MODEL if (where / MODEL).exists() else where / CHECKPOINT
+    try:
+        stored = json.loads((where / CONFIG).read_text())
+    except (OSError, ValueError):
+        stored = {}
+    stored = stored if isinstance(stored, dict) else {}
+    return {"source": source, "command": stored.get("command", ""),
+            "created": stored.get("created", ""),
+            "weights_sha256": hashlib.sha256(weights.read_bytes()).hexdigest()}
 
 
 def _prepare_dir(out_dir: Path | None, config: TrainConfig, resume: bool, overwrite: bool
@@ -202,11 +244,12 @@ class _Run:
         if state is not None:
             run.restore(state)
         else:
+            init = _initialise_from(sampler, config.init) if config.init else None
             ev = evaluate(sampler, eval_targets)
             run.history = [_row(0, ev, ev["mean_error_m"], None, 0, 0, 0.0)]
             if out is not None:
                 out.mkdir(parents=True, exist_ok=True)
-                atomic_write_json(out / CONFIG, _run_info(config))
+                atomic_write_json(out / CONFIG, _run_info(config, init))
         return run
 
     def restore(self, state: dict) -> None:

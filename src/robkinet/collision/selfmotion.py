@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import torch
 
+from ..kinematics.chains import newton_step
 from .spheres import SphereModel
 
 __all__ = ["walk", "walk_compiled", "applies", "kernel_arrays", "verdicts", "STEP", "STEPS",
@@ -75,15 +76,8 @@ def _null(J: torch.Tensor) -> torch.Tensor:
 
 
 def _correct(chain, q, T, lo, hi):
-    eye = torch.eye(6, dtype=q.dtype, device=q.device)
     for _ in range(CORRECTIONS):
-        P, J = chain.jacobian_unchecked(q)
-        A = P[:, :3, :3] @ T[:, :3, :3].transpose(1, 2)
-        w = 0.5 * torch.stack([A[:, 2, 1] - A[:, 1, 2], A[:, 0, 2] - A[:, 2, 0],
-                               A[:, 1, 0] - A[:, 0, 1]], 1)
-        e = torch.cat([P[:, :3, 3] - T[:, :3, 3], w], 1)
-        y = torch.linalg.solve(J @ J.transpose(1, 2) + DAMPING * eye, e[..., None])
-        q = torch.minimum(torch.maximum(q - (J.transpose(1, 2) @ y)[..., 0], lo), hi)
+        q = torch.minimum(torch.maximum(newton_step(chain, q, T, DAMPING), lo), hi)
     return q
 
 

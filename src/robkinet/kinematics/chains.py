@@ -20,7 +20,7 @@ from ..validation import check_trailing
 from .transforms import compose, make_transform, rot_z, translation, vee_so3
 
 __all__ = ["Chain", "PlanarChain", "DHChain", "MobileBaseArm", "mount_offset", "DEFAULT_BASE_LIMITS",
-           "ChainKernelSpec"]
+           "ChainKernelSpec", "newton_step"]
 
 #: ``(lower, upper)`` of a planar base's ``(ψ, x, y)`` when none are given: yaw a full turn,
 #: position within a 5 m × 5 m square about the world origin (radians, metres)
@@ -406,3 +406,20 @@ def mount_offset(z: float) -> torch.Tensor:
     return translation(torch.tensor([0.0, 0.0, float(z)], dtype=torch.float64))
 
 
+
+
+def newton_step(chain: Chain, q: torch.Tensor, targets: torch.Tensor, damping: float
+                ) -> torch.Tensor:
+    """``q (n, dof)`` after one minimum-norm damped Newton step towards the poses ``targets
+    (n, 4, 4)``: ``q − Jᵀ (J Jᵀ + damping I)⁻¹ e``, with ``J`` the geometric Jacobian
+    (:meth:`Chain.jacobian_unchecked`) and ``e`` the position error and ``vee(½ (R R*ᵀ −
+    R* Rᵀ))`` (the small-angle rotation error). Differentiable in ``q``; unchecked and
+    unclamped (callers clamp into the limits)."""
+    P, J = chain.jacobian_unchecked(q)
+    A = P[:, :3, :3] @ targets[:, :3, :3].transpose(1, 2)
+    w = 0.5 * torch.stack([A[:, 2, 1] - A[:, 1, 2], A[:, 0, 2] - A[:, 2, 0],
+                           A[:, 1, 0] - A[:, 0, 1]], 1)
+    e = torch.cat([P[:, :3, 3] - targets[:, :3, 3], w], 1)
+    eye = torch.eye(6, dtype=q.dtype, device=q.device)
+    y = torch.linalg.solve(J @ J.transpose(1, 2) + damping * eye, e[..., None])
+    return q - (J.transpose(1, 2) @ y)[..., 0]

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import torch
 
+from ..errors import InvalidInputError
+from ..scenarios import Scenario
 from .network import NetworkSampler
 
 __all__ = ["RobKiNet", "task_loss"]
@@ -31,14 +33,35 @@ class RobKiNet(NetworkSampler):
     name = "robkinet"
     label = "RobKiNet"
 
+    def _build(self):
+        super()._build()
+        at, scn = self.config.collision_at, self.scenario
+        if at != "answer" and type(scn).pose_step_unchecked is Scenario.pose_step_unchecked:
+            raise InvalidInputError(f"collision_at {at!r}: scenario {scn.name} has no Newton step "
+                                    "towards its targets to take the collision cost after; use "
+                                    "'answer'")
+
     def pair_errors(self, configs, batch):
         # the unchecked hook: the targets were validated once per epoch (features), and the
         # network's answers are finite by construction; validating every step cost ~10 %
-        err = self.scenario.loss_unchecked(configs, batch["targets"])
-        if self.config.collision_weight:
+        targets = batch["targets"]
+        err = self.scenario.loss_unchecked(configs, targets)
+        weight, at = self.config.collision_weight, self.config.collision_at
+        if not weight:
+            return err
+        if at != "step":
             cost = self.scenario.collision_cost_unchecked(configs)
+            if cost is None:  # no collision model
+                return err
+            err = err + weight * cost
+        if at != "answer":
+            # where one Newton step towards the target takes the answer: a network whose
+            # answers hover clear of a board a few mm short of the pose has refinements that go
+            # through it
+            cost = self.scenario.collision_cost_unchecked(
+                self.scenario.pose_step_unchecked(configs, targets))
             if cost is not None:
-                err = err + self.config.collision_weight * cost
+                err = err + weight * cost
         return err
 
     def reduce(self, err):

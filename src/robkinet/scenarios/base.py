@@ -393,6 +393,14 @@ class Scenario(ABC):
         differentiable collision model (default)."""
         return None
 
+    def pose_step_unchecked(self, configs: torch.Tensor, targets: torch.Tensor
+                            ) -> torch.Tensor | None:
+        """``configs (n, out_dim)`` after one damped Newton step towards ``targets`` (the way a
+        refinement moves them), clamped into the limits and differentiable, where training
+        takes the collision cost there (``TrainConfig.collision_at``); ``None``: the scenario
+        has no such step (default)."""
+        return None
+
     def project(self, q: torch.Tensor) -> torch.Tensor:
         """``q (n, robot.dof)`` moved into the scenario's constraints beyond the joint limits
         (refinement clamps those itself), unchecked. Default: unchanged."""

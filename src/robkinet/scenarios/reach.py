@@ -24,6 +24,7 @@ import torch
 
 from ..errors import InvalidInputError
 from ..kinematics import Chain, exp_so3, make_transform
+from ..kinematics.chains import newton_step
 from .base import ROT_WEIGHT, Scenario, ScenarioKernelSpec
 
 __all__ = ["ReachScenario", "urdf_spec", "urdf_scenario", "URDF_PREFIX", "URDF_TRAIN_DEFAULTS"]
@@ -37,6 +38,9 @@ ANGULAR_SPAN = 1.5 * math.pi
 #: the training cost keeps every collision sphere this far (m) from the obstacles and from the
 #: other links' spheres; the exact check asks only for no contact
 COLLISION_MARGIN = 0.01
+#: damping of the Newton step after which training may take the collision cost
+#: (``TrainConfig.collision_at``; :meth:`ReachScenario.pose_step_unchecked`)
+STEP_DAMPING = 1e-4
 #: candidate start configurations the heads' homes are picked from (see ReachScenario.homes)
 _HOME_CANDIDATES = 4096
 #: the training recipe of a URDF robot (``"urdf:..."`` scenarios; ``robkinet train --urdf``
@@ -145,6 +149,14 @@ class ReachScenario(Scenario):
         if self.collision is None:
             return None
         return self.spheres.collision_cost_unchecked(configs, COLLISION_MARGIN)
+
+    def pose_step_unchecked(self, configs, targets):
+        """One damped Newton step towards the targets
+        (:func:`~robkinet.kinematics.chains.newton_step`, damping :data:`STEP_DAMPING`),
+        clamped into the joint limits: about where the refinement takes an answer that is a
+        few millimetres off (its first LM step, undamped)."""
+        q = newton_step(self.robot, configs, targets.to(configs), STEP_DAMPING)
+        return torch.minimum(torch.maximum(q, self.lower.to(configs)), self.upper.to(configs))
 
     def target_from_values(self, values):
         if len(values) not in (3, 6) or not all(math.isfinite(v) for v in values):
