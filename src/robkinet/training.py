@@ -8,6 +8,8 @@ commit, a checkpoint after every epoch (atomic) and ``metrics.json``.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 import platform
 import subprocess
@@ -91,9 +93,6 @@ def _initialise_from(sampler, source: str) -> dict:
     shipped sampler's name) into ``sampler``; returns where they came from (recorded in the
     run's ``config.json`` as ``init_run``: the source, its stored command and creation time,
     and the SHA-256 of its weights' file)."""
-    import hashlib
-    import json
-
     from .pretrained import PRETRAINED_NAMES, pretrained_dir
 
     path = Path(source).expanduser()

@@ -406,8 +406,6 @@ def mount_offset(z: float) -> torch.Tensor:
     return translation(torch.tensor([0.0, 0.0, float(z)], dtype=torch.float64))
 
 
-
-
 def newton_step(chain: Chain, q: torch.Tensor, targets: torch.Tensor, damping: float
                 ) -> torch.Tensor:
     """``q (n, dof)`` after one minimum-norm damped Newton step towards the poses ``targets
