@@ -47,7 +47,7 @@ class RobKiNet(NetworkSampler):
         targets = batch["targets"]
         err = self.scenario.loss_unchecked(configs, targets)
         weight, at = self.config.collision_weight, self.config.collision_at
-        if not weight:
+        if not weight or self.scenario.collision is None:  # (no collision model: no cost)
             return err
         if at != "step":
             cost = self.scenario.collision_cost_unchecked(configs)
