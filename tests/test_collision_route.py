@@ -112,11 +112,11 @@ def test_the_collision_aware_stage_is_one_call_keeping_each_targets_first_passin
     """Held-out targets that every head and restart answers colliding: the route refines every
     head that reached the pose, of every such target, in one collision-aware call, and each
     target keeps its best-ranked head that passes — what refining its heads one at a time,
-    best first, gives. (The self-motion walks answer every one of these 1,000 targets before
+    best first, gives. (The self-motion walks answer every one of these 3,000 targets before
     this stage: they are turned off here, so that some targets reach it.)"""
     monkeypatch.setattr(collision_route.route(shelf._plan()), "walk", False)
 
-    T = shelf.scenario.sample_targets(1000, seed=HELD_OUT_SEED, dtype=torch.float64)
+    T = shelf.scenario.sample_targets(3000, seed=HELD_OUT_SEED, dtype=torch.float64)
     seen, sizes = [], []
     first, clear = refinement.refine_clear_first, refinement.refine_clear
 

@@ -22,7 +22,9 @@ when the shipped planar2 became an 8-head network trained for coverage (``--head
 unchanged (all 48 pass). panda-shelf's ``refine`` entry was rewritten when ``sample(refine=True)``
 on a collision scenario began to rank heads by the check without collisions and to try the other
 heads and the restarts before the collision-aware refinement: its ok flags are unchanged, the
-answers of targets whose best head collides moved to another head's or a restart's.
+answers of targets whose best head collides moved to another head's or a restart's. Its whole
+entry was rewritten when the shipped panda-shelf became the earlier one fine-tuned with the
+collision cost taken after a Newton step (``collision_at`` ``step``): new weights, so new answers.
 """
 
 from __future__ import annotations
