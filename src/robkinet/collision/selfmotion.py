@@ -20,7 +20,8 @@ of that curve is often free. :func:`walk` follows the curve from ``q0 (m, 7)`` b
 
 It lands near the pose, not on it: the caller refines it (pose alone) and checks it exactly
 (``sample(refine=True)``, :meth:`~robkinet.methods.Sampler.sample`). Of the 1,000 held-out
-panda-shelf targets, 89 have every head's refinement colliding: the walks from those
+panda-shelf targets, 89 have every head's refinement colliding (with the network shipped before
+2026-12-24; 29 with the one shipped now): the walks from those
 refinements (4.7 a target) answer 68, with one exact check per head walked (2.5 a target on
 average; scratch measurement). The step, the steps and the corrections were chosen on those
 89: 0.2 rad × 8 steps × 2 corrections answered 66 in about twice the time; 0.5 × 3 answered

@@ -36,8 +36,9 @@ nothing answers: its answer is the best head's refinement, or (where that misses
 the head as proposed reaches it but collides) the head as proposed.
 
 On the 1,000 held-out panda-shelf targets (scratch, 1 thread): the best head's refinement
-collides for 245 of them, 89 after the other heads, the head walks answer 68 of those, the
-restarts and their walks the other 21; none reaches step 6.
+collides for 208 of them, 29 after the other heads, the head walks answer 24 of those, the
+restarts the other 5; none reaches step 6 (245, 89, 68 and 21 with the network shipped before
+2026-12-24, trained with the collision cost at its answers rather than after a Newton step).
 """
 
 from __future__ import annotations
