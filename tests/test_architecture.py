@@ -15,7 +15,8 @@ PACKAGE = SRC / "robkinet"
 #: longest matching prefix decides). docs/architecture.md draws the same picture.
 LAYERS = {
     "robkinet._version": 0, "robkinet.errors": 0, "robkinet.validation": 0,
-    "robkinet.checkpoint": 0, "robkinet.nn": 0, "robkinet.config": 0, "robkinet.metrics": 0,
+    "robkinet.checkpoint": 0, "robkinet.shipped": 0, "robkinet.nn": 0, "robkinet.config": 0,
+    "robkinet.metrics": 0,
     "robkinet.kinematics": 1, "robkinet.kinematics.kernels": 1,
     "robkinet.robots": 2, "robkinet.collision": 2, "robkinet.shapes": 2,
     "robkinet.scenarios": 3, "robkinet.refine": 3,

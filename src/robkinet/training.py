@@ -26,6 +26,7 @@ from .config import TrainConfig, load_config
 from .errors import CheckpointError, InvalidInputError, RunDirectoryError
 from .metrics import GradientRecorder, drp, epochs_to, error_percentiles
 from .scenarios import Scenario
+from .shipped import PRETRAINED_NAMES, pretrained_dir
 from .validation import check_poses
 
 __all__ = ["fit", "evaluate", "train_seed", "CHECKPOINT", "MODEL", "METRICS", "CONFIG",
@@ -93,8 +94,6 @@ def _initialise_from(sampler, source: str) -> dict:
     shipped sampler's name) into ``sampler``; returns where they came from (recorded in the
     run's ``config.json`` as ``init_run``: the source, its stored command and creation time,
     and the SHA-256 of its weights' file)."""
-    from .pretrained import PRETRAINED_NAMES, pretrained_dir
-
     path = Path(source).expanduser()
     if path.is_dir():
         where = path

@@ -2,21 +2,9 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
-from ..errors import UnknownNameError
+from ..shipped import PRETRAINED_NAMES, pretrained_dir
 
 __all__ = ["pretrained", "PRETRAINED_NAMES", "pretrained_dir"]
-
-_HERE = Path(__file__).resolve().parent
-PRETRAINED_NAMES = tuple(sorted(p.name for p in _HERE.iterdir() if (p / "model.ckpt").exists()))
-
-
-def pretrained_dir(name: str) -> Path:
-    """The directory holding the shipped run for scenario ``name``."""
-    if name not in PRETRAINED_NAMES:
-        raise UnknownNameError("pretrained sampler", name, PRETRAINED_NAMES)
-    return _HERE / name
 
 
 def pretrained(name: str, device: str = "cpu"):
