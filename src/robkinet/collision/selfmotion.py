@@ -127,12 +127,14 @@ _cache: dict = {}
 
 
 def _constants(model: SphereModel) -> tuple:
-    """``(kernel_arrays(model), inner radii (S,) float64)``, made once per model."""
+    """``(kernel_arrays(model), the verdict kernel's arrays)``, made once per model: the
+    latter are :func:`kernel_arrays` less the tail and the limits, then the inner radii (S,)."""
     key = id(model)
     got = _cache.get(key)
     if got is None or got[0] is not model:
+        a = kernel_arrays(model)
         inner = model.inner.double().contiguous().numpy()
-        got = _cache[key] = (model, (kernel_arrays(model), inner))
+        got = _cache[key] = (model, (a, (*a[:3], *a[6:], inner)))
     return got[1]
 
 
@@ -148,11 +150,10 @@ def verdicts(model: SphereModel, q):
 
     from . import selfmotion_kernels as k
 
-    a, inner = _constants(model)
     out = np.empty(len(q), dtype=np.int8)
     if len(q):
-        k.verdict(np.ascontiguousarray(q, dtype=np.float64), a[0], a[1], a[2], *a[6:], inner,
-                  CERTAIN, DEEP, out)
+        k.verdict(np.ascontiguousarray(q, dtype=np.float64), *_constants(model)[1], CERTAIN, DEEP,
+                  out)
     return out
 
 

@@ -131,7 +131,9 @@ class CollisionRoute:
             free[rest] = self.scenario.collision.collision_free_unchecked(Q[rest])
         return free
 
-    def _span(self, n: int, begin: int, end: int) -> np.ndarray:
+    def _span(self, n: int, begin, end: int) -> np.ndarray:
+        """``(n, 2)`` int64 candidate spans ``[begin, end)`` (``begin``: one for all, or per
+        row)."""
         span = np.empty((n, 2), dtype=np.int64)
         span[:, 0], span[:, 1] = begin, end
         return span
@@ -244,8 +246,7 @@ class CollisionRoute:
         if 0 < int((end - begin[rows]).sum()) <= AT_ONCE:
             self._all_at_once(C, T, npdt, Q, ok, rows, begin[rows], end, hits, orders)
             return
-        span = np.empty((len(rows), 2), dtype=np.int64)
-        span[:, 0], span[:, 1] = begin[rows], end
+        span = self._span(len(rows), begin[rows], end)
         while len(rows):
             q, reach, which = self.plan.answer(C[rows], T[rows], npdt, True, span, orders[rows])
             free = np.zeros(len(rows), dtype=bool)
@@ -263,8 +264,8 @@ class CollisionRoute:
         every candidate refined in one call and tested in one: the same answers and ``hits``
         (the candidates after a target's first free one are dropped), in one pass instead of one
         a candidate."""
-        width = end - int(begin.min())
-        k = end - width + np.arange(width)
+        k = np.arange(int(begin.min()), end)
+        width = len(k)
         r, kk = np.repeat(rows, width), np.tile(k, len(rows))
         todo = kk >= np.repeat(begin, width)  # (a target's candidates before begin: tried)
         reach, free = np.zeros(len(r), dtype=bool), np.zeros(len(r), dtype=bool)
