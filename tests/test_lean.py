@@ -604,3 +604,32 @@ def test_an_invalid_batch_gets_the_torch_paths_error(samplers):
     with lean.disabled(), pytest.raises(rk.InvalidInputError) as ref:
         s.sample(T, refine=True)
     assert str(fast.value) == str(ref.value) and "nan" in str(fast.value).lower()
+
+
+def test_the_kernels_lane_atan2_is_libms_to_4_5e_16():
+    """kernels.atan2_lanes (the heads' angles, every head of a target in SIMD lanes) against
+    math.atan2: within 4.5e-16 over magnitudes from 1e-13 to 1e13 and every octant's edges
+    (|y| = |x|, |y| / |x| at the 0.66 switch); libm's exact values, signed zeros, for zeros,
+    infinities and NaN; the float32 rounding (what the head keeps) equal almost everywhere."""
+    pytest.importorskip("numba")
+    from robkinet.kinematics import kernels
+
+    rng = np.random.default_rng(5)
+    n = 200_000
+    Y = rng.standard_normal(n) * np.exp(rng.uniform(-30, 30, n))
+    X = rng.standard_normal(n) * np.exp(rng.uniform(-30, 30, n))
+    edges = np.array([1.0, -1.0, 0.66, -0.66, np.nextafter(0.66, 1), 1 / 0.66, 1e-300, 1e300])
+    Y = np.concatenate([Y, edges, -edges, edges, -edges])
+    X = np.concatenate([X, np.ones(16), -np.ones(16)])
+    got = kernels.atan2_lanes(Y, X)
+    want = np.array([math.atan2(y, x) for y, x in zip(Y, X, strict=True)])
+    assert np.abs(got - want).max() <= 4.5e-16
+    assert (got.astype(np.float32) != want.astype(np.float32)).sum() <= 2
+    odd = [0.0, -0.0, 1.0, -1.0, math.inf, -math.inf, math.nan, 5e-324]
+    Yo = np.array([y for y in odd for _ in odd])
+    Xo = np.array([x for _ in odd for x in odd])
+    got = kernels.atan2_lanes(Yo, Xo)
+    for y, x, g in zip(Yo, Xo, got, strict=True):
+        w = math.atan2(y, x)
+        same = g == w and math.copysign(1, g) == math.copysign(1, w)
+        assert (math.isnan(g) and math.isnan(w)) or same, (y, x)

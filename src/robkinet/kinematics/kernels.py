@@ -48,9 +48,10 @@ from .transforms import hat_so3
 
 __all__ = ["chain_arrays", "ur_arm_arrays", "forward", "jacobian", "ur_ik_clamped", "check_joints",
            "check_base_ur", "lm", "answer_batch", "rank_batch", "head_answers", "heads_batch",
-           "plainly_valid_poses", "propose_one", "sample_one", "CHECK_COLUMNS"]
+           "plainly_valid_poses", "atan2_lanes", "propose_one", "sample_one", "CHECK_COLUMNS"]
 
 HALF_PI = math.pi / 2
+QUARTER_PI = math.pi / 4
 TWO_PI = 2 * math.pi
 #: columns of the check kernels' result rows: ok (1.0 / 0.0), position error, rotation error,
 #: loss; :func:`check_base_ur` appends the chosen arm branch (6 values)
@@ -365,6 +366,57 @@ def jacobian(q, pre, rk, rk2, ra, axis, prism, index, offset, tail):
 
 
 # -- the network's bounded head (the arithmetic after atan2 and sin / tanh) ---------------------
+#: Cephes' atan: ``atan(u) = u + u·z·P(z)/Q(z)``, ``z = u²``, for ``|u| <= 0.66`` (Q monic)
+_AT_P = (-8.750608600031904122785e-1, -1.615753718733365076637e1, -7.500855792314704667340e1,
+         -1.228866684490136173410e2, -6.485021904942025371773e1)
+_AT_Q = (2.485846490142306297962e1, 1.650270098316988542046e2, 4.328810604912902668951e2,
+         4.853903996359136964868e2, 1.945506571482613964425e2)
+_AT_MOREBITS = 6.123233995736765886130e-17  # pi/4 - float(pi/4), twice
+
+
+@_jit(inline=True)
+def _atan2_lanes(Y, X, out, n):
+    """``out[:n] = atan2(Y[:n], X[:n])`` (float64) within 4.5e-16 of libm's, in a loop without
+    branches or calls, which the compiler runs in SIMD lanes (~6x libm's speed here): the
+    ratio of the smaller to the larger magnitude reduced by ``(t - 1) / (t + 1)`` above 0.66,
+    Cephes' rational atan, then the octant. Where a value is 0, infinite or NaN, libm's
+    ``atan2`` instead (signed zeros and infinities as it defines them)."""
+    p0, p1, p2, p3, p4 = _AT_P
+    q0, q1, q2, q3, q4 = _AT_Q
+    for k in range(n):
+        y, x = Y[k], X[k]
+        a = x if x >= 0.0 else -x
+        b = y if y >= 0.0 else -y
+        swap = b > a
+        t = (a if swap else b) / (b if swap else a)
+        big = t > 0.66
+        u = (t - 1.0) / (t + 1.0) if big else t
+        z = u * u
+        r = u * (z * ((((p0 * z + p1) * z + p2) * z + p3) * z + p4)
+                 / (((((z + q0) * z + q1) * z + q2) * z + q3) * z + q4)) + u
+        r = QUARTER_PI + (r + 0.5 * _AT_MOREBITS) if big else r
+        r = HALF_PI - r if swap else r
+        r = math.pi - r if x < 0.0 else r
+        out[k] = -r if y < 0.0 else r
+    unusual = False  # (a separate pass: a store under a branch keeps the loop above in lanes)
+    for k in range(n):
+        y, x = Y[k], X[k]
+        unusual |= not (abs(x) < math.inf and abs(y) < math.inf) or x == 0.0 or y == 0.0
+    if unusual:
+        for k in range(n):
+            y, x = Y[k], X[k]
+            if not (abs(x) < math.inf and abs(y) < math.inf) or x == 0.0 or y == 0.0:
+                out[k] = math.atan2(y, x)
+
+
+@_jit
+def atan2_lanes(Y, X):
+    """:func:`_atan2_lanes` of two float64 arrays of one length (the tests' entry point)."""
+    out = np.empty(Y.shape[0])
+    _atan2_lanes(Y, X, out, Y.shape[0])
+    return out
+
+
 @_jit(inline=True)
 def _np_max(a, b):
     """``np.maximum(a, b)``: NaN if either is, else ``b`` where they are equal (±0)."""
@@ -411,21 +463,27 @@ def heads_batch(raw, first, last, gather, n_ang, squash, shift, shift_mid, b_mid
     network body's raw outputs ``raw (n, heads · raw_dim)`` (float32), as float64 values of
     ``lo``'s dtype (the answers'), inside ``lo``/``hi``. Per head: the raw columns
     ``gather`` (``[sin parts | cos parts | bounded]``, ``n_ang`` angles), ``atan2`` in float64 of
-    the float32 values, ``squash`` (0 none, 1 ``sin``, 2 ``tanh``) of the bounded ones in
+    the float32 values (:func:`_atan2_lanes`: every head's angles of a target at once),
+    ``squash`` (0 none, 1 ``sin``, 2 ``tanh``) of the bounded ones in
     float32, then :func:`head_answers`. :class:`~robkinet.nn.BoundedHead` followed by
     ``Scenario.inside_limits`` (torch's float32 ``atan2`` and ``sin`` are within an ulp of
     these). Releases the GIL: threads may fill disjoint ranges."""
     h = C.shape[1]
     raw_dim = raw.shape[1] // h
     nb = gather.shape[0] - 2 * n_ang
-    at = np.empty((h, n_ang))
+    na = h * n_ang
+    ys, xs, flat = np.empty(na), np.empty(na), np.empty(na)
+    at = flat.reshape((h, n_ang))
     u = np.empty((h, nb), dtype=np.float32)
     for i in range(first, last):
         for k in range(h):
             o = k * raw_dim
             for a in range(n_ang):
-                at[k, a] = math.atan2(np.float64(raw[i, o + gather[a]]),
-                                      np.float64(raw[i, o + gather[n_ang + a]]))
+                ys[k * n_ang + a] = np.float64(raw[i, o + gather[a]])
+                xs[k * n_ang + a] = np.float64(raw[i, o + gather[n_ang + a]])
+        _atan2_lanes(ys, xs, flat, na)
+        for k in range(h):
+            o = k * raw_dim
             for b in range(nb):
                 x = raw[i, o + gather[2 * n_ang + b]]
                 if squash == 1:
