@@ -633,3 +633,23 @@ def test_the_kernels_lane_atan2_is_libms_to_4_5e_16():
         w = math.atan2(y, x)
         same = g == w and math.copysign(1, g) == math.copysign(1, w)
         assert (math.isnan(g) and math.isnan(w)) or same, (y, x)
+
+
+def test_the_kernels_lane_fk_gives_the_scalar_fks_bits(samplers):
+    """kernels.fk_lanes (every head's answer of a target at once, in SIMD lanes, in blocks of
+    kernels.LANES) gives kernels.forward's bits on revolute, prismatic and fixed joints: random
+    configurations past the limits, a block's edge (LANES + 3 rows), angles past the sine's
+    reduction range, zeros and signed zeros, inf and NaN (NaN where forward gives NaN)."""
+    pytest.importorskip("numba")
+    from robkinet.kinematics import kernels
+
+    rng = np.random.default_rng(11)
+    for name in ("kinova", "tiago"):  # tiago: a prismatic lift
+        arrays = kernels.chain_arrays(samplers(name).scenario.kernel_spec().chain)
+        dof = arrays[6].max() + 1
+        Q = rng.uniform(-7.0, 7.0, (3 * kernels.LANES + 3, dof))
+        Q[0, 0], Q[1, -1], Q[2, 0], Q[3, :], Q[4, 0] = 2e5, -math.inf, math.nan, 0.0, -0.0
+        got = kernels.fk_lanes(Q, *arrays)
+        want = np.stack([kernels.forward(q, *arrays) for q in Q])
+        assert np.array_equal(got, want, equal_nan=True), name
+        assert np.isnan(got[2]).any() and np.isfinite(got[5:]).all()

@@ -48,7 +48,7 @@ from .transforms import hat_so3
 
 __all__ = ["chain_arrays", "ur_arm_arrays", "forward", "jacobian", "ur_ik_clamped", "check_joints",
            "check_base_ur", "lm", "answer_batch", "rank_batch", "head_answers", "heads_batch",
-           "plainly_valid_poses", "atan2_lanes", "propose_one", "sample_one", "CHECK_COLUMNS"]
+           "plainly_valid_poses", "atan2_lanes", "fk_lanes", "propose_one", "sample_one", "CHECK_COLUMNS"]
 
 HALF_PI = math.pi / 2
 QUARTER_PI = math.pi / 4
@@ -60,6 +60,8 @@ CHECK_COLUMNS = 4
 #: that no kernel allocates per target): 8-11 the mounted base's frames, 12-16 the UR closed
 #: form (0-7: unused; the chains' poses are register values)
 SCRATCH = 17
+#: answers whose poses :func:`_fk_lanes` computes at once (a check of more: in blocks of it)
+LANES = 16
 #: a placeholder pose (12 values) where none is known
 _NO_POSE = (1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0)
 
@@ -295,6 +297,118 @@ def _fk(Q, i, G):
         L = _joint(G, j, Q[i, int(G[j, 37])] + G[j, 38])
         F = L if j == 0 else _tmul(F, L)
     return F
+
+
+@_jit(inline=True)
+def _sincos_lanes(X, S, C, n):
+    """``S[:n], C[:n]`` = :func:`_sincos` of ``X[:n]``, bit for bit, in a loop without branches
+    or calls (SIMD lanes): the quadrant's parity and signs from the float ``n`` (an integer
+    value) instead of its bits; libm's where ``|x| >= SINCOS_REDUCED``, inf or NaN (a second
+    pass, as :func:`_sincos`)."""
+    for k in range(n):
+        x = X[k]
+        q = np.floor(x * _INV_PIO2 + 0.5)
+        r = x - q * _PIO2_1
+        w = q * _PIO2_1T
+        y0 = r - w
+        y1 = (r - y0) - w
+        z = y0 * y0
+        v = z * y0
+        p = _S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * _S6)))
+        sn = y0 - ((z * (0.5 * y1 - v * p) - y1) - v * _S1)
+        p = z * (_C1 + z * (_C2 + z * (_C3 + z * (_C4 + z * (_C5 + z * _C6)))))
+        hz = 0.5 * z
+        u = 1.0 - hz
+        cs = u + (((1.0 - u) - hz) + (z * p - y0 * y1))
+        half = np.floor(q * 0.5)  # q = 2 half + (q & 1); (q >> 1) & 1 = half mod 2
+        odd = q - 2.0 * half != 0.0
+        up = np.floor((q + 1.0) * 0.5)  # (q + 1) >> 1
+        S[k] = (1.0 - 2.0 * (half - 2.0 * np.floor(half * 0.5))) * (cs if odd else sn)
+        C[k] = (1.0 - 2.0 * (up - 2.0 * np.floor(up * 0.5))) * (sn if odd else cs)
+    unusual = False
+    for k in range(n):
+        unusual |= not abs(X[k]) < SINCOS_REDUCED
+    if unusual:
+        for k in range(n):
+            if not abs(X[k]) < SINCOS_REDUCED:
+                S[k], C[k] = math.sin(X[k]), math.cos(X[k])
+
+
+@_jit(inline=True)
+def _fk_lanes(Q, first, k, G, F):
+    """:func:`_fk` of ``Q[first] … Q[first + k - 1]`` (``k <= LANES``) at once, bit for bit (the
+    same operations), in SIMD lanes: pose ``e``'s value ``v`` (of 12) in ``F[v · LANES + e]``;
+    ``F[12 · LANES:]``: scratch (each joint's transforms, coordinates, sines and cosines). Rows
+    a constant ``LANES`` apart and one kind of joint per loop: the compiler sees that no lane's
+    store meets another lane's load, and runs each loop in lanes."""
+    B = 12 * LANES  # the joint's transforms, then X, S, C
+    X, S, C = F[B + 12 * LANES:B + 13 * LANES], F[B + 13 * LANES:B + 14 * LANES], F[B + 14 * LANES:]
+    for j in range(G.shape[0]):
+        kind, col, off = G[j, 36], int(G[j, 37]), G[j, 38]
+        g = G[j]
+        o = 0 if j == 0 else B  # the first joint's transforms are the poses so far
+        if kind == 0.0:
+            for e in range(k):
+                X[e] = Q[first + e, col] + off
+            _sincos_lanes(X, S, C, k)
+            for e in range(k):
+                sn, c1 = S[e], 1.0 - C[e]
+                for v in (0, 1, 2, 4, 5, 6, 8, 9, 10):
+                    F[o + v * LANES + e] = g[v] + sn * g[12 + v - v // 4] + c1 * g[21 + v - v // 4]
+                for v in (3, 7, 11):
+                    F[o + v * LANES + e] = g[v]
+        elif kind == 1.0:
+            for e in range(k):
+                x = Q[first + e, col] + off
+                for v in (0, 1, 2, 4, 5, 6, 8, 9, 10):
+                    F[o + v * LANES + e] = g[v]
+                for r in range(3):
+                    F[o + (4 * r + 3) * LANES + e] = g[4 * r + 3] + x * g[30 + r]
+        else:
+            for e in range(k):
+                for v in range(12):
+                    F[o + v * LANES + e] = g[v]
+        if j > 0:  # the poses so far times the joint's transforms (_tmul's arithmetic)
+            for e in range(k):
+                b0, b1, b2, b3 = F[B + e], F[B + LANES + e], F[B + 2 * LANES + e], F[B + 3 * LANES + e]
+                b4, b5, b6, b7 = (F[B + 4 * LANES + e], F[B + 5 * LANES + e], F[B + 6 * LANES + e],
+                                  F[B + 7 * LANES + e])
+                b8, b9, b10, b11 = (F[B + 8 * LANES + e], F[B + 9 * LANES + e],
+                                    F[B + 10 * LANES + e], F[B + 11 * LANES + e])
+                for r in range(3):
+                    i = 4 * r * LANES + e
+                    a0, a1, a2, a3 = F[i], F[i + LANES], F[i + 2 * LANES], F[i + 3 * LANES]
+                    F[i] = a0 * b0 + a1 * b4 + a2 * b8
+                    F[i + LANES] = a0 * b1 + a1 * b5 + a2 * b9
+                    F[i + 2 * LANES] = a0 * b2 + a1 * b6 + a2 * b10
+                    F[i + 3 * LANES] = a0 * b3 + a1 * b7 + a2 * b11 + a3
+
+
+@_jit(inline=True)
+def _lane_pose(F, e):
+    """Pose ``e`` of :func:`_fk_lanes`' ``F`` as :func:`_fk`'s 12 values."""
+    return (F[e], F[LANES + e], F[2 * LANES + e], F[3 * LANES + e], F[4 * LANES + e],
+            F[5 * LANES + e], F[6 * LANES + e], F[7 * LANES + e], F[8 * LANES + e],
+            F[9 * LANES + e], F[10 * LANES + e], F[11 * LANES + e])
+
+
+@_jit
+def fk_lanes(Q, pre, rk, rk2, ra, axis, prism, index, offset, tail):
+    """The end poses ``(k, 4, 4)`` of ``Q (k, dof)`` by :func:`_fk_lanes`, :data:`LANES` at a
+    time (the tests' entry point)."""
+    k = Q.shape[0]
+    F = np.empty(27 * LANES)
+    G = _pack(pre, rk, rk2, ra, axis, prism, index, offset, tail)
+    T = np.zeros((k, 4, 4))
+    for first in range(0, k, LANES):
+        n = min(LANES, k - first)
+        _fk_lanes(Q, first, n, G, F)
+        for e in range(n):
+            P = _lane_pose(F, e)
+            for v in range(12):
+                T[first + e, v // 4, v % 4] = P[v]
+            T[first + e, 3, 3] = 1.0
+    return T
 
 
 @_jit(inline=True)
@@ -808,17 +922,25 @@ def check_joints(Q, T, pre, rk, rk2, ra, axis, prism, index, offset, tail, lo, h
     """
     out = np.empty((Q.shape[0], 4))
     _check_joints(Q, T, _pack(pre, rk, rk2, ra, axis, prism, index, offset, tail), lo, hi,
-                  region, ptol, rtol, w, out, False, _NO_POSE)
+                  region, ptol, rtol, w, out, False, _NO_POSE, np.empty(27 * LANES))
     return out
 
 
 @_jit(inline=True)
-def _check_joints(Q, T, G, lo, hi, region, ptol, rtol, w, out, known, P0):
+def _check_joints(Q, T, G, lo, hi, region, ptol, rtol, w, out, known, P0, F):
     """:func:`check_joints` of the packed chain ``G`` into ``out`` (its first 4 columns); with
-    ``known``, ``P0`` is the pose of ``Q[0]`` (the bits FK gives), not computed again."""
+    ``known``, ``P0`` is the pose of ``Q[0]`` (the bits FK gives), not computed again; else
+    the poses of several rows come from :func:`_fk_lanes` in ``F (27 · LANES,)``."""
     Tp = _pose(T)
-    for i in range(Q.shape[0]):
-        P = P0 if known and i == 0 else _fk(Q, i, G)
+    k = Q.shape[0]
+    lanes = k > 1 and not known
+    for i in range(k):
+        if lanes:
+            if i % LANES == 0:
+                _fk_lanes(Q, i, min(LANES, k - i), G, F)
+            P = _lane_pose(F, i % LANES)
+        else:
+            P = P0 if known and i == 0 else _fk(Q, i, G)
         pos, rot = _position_error(P, Tp), _rotation_error(P, Tp)
         inside, viol = True, 0.0
         for j in range(Q.shape[1]):  # _limits
@@ -1086,11 +1208,11 @@ def _sq(r, m):
 @_jit
 def _workspace(n, m):
     """The LM's and the checks' workspace for ``n`` coordinates and a chain of ``m`` joints:
-    ``(S, V, Jg, J, A, ZO, blocked, Q8)`` (see :func:`_lm`; ``Q8 (8, 6)``: a UR arm's
-    branches), made once per batch."""
+    ``(S, V, Jg, J, A, ZO, blocked, Q8, F)`` (see :func:`_lm`; ``Q8 (8, 6)``: a UR arm's
+    branches; ``F``: :func:`_fk_lanes`'), made once per batch."""
     return (np.empty((SCRATCH, 4, 4)), np.empty((8, max(n, 6))), np.empty((6, n)),
             np.empty((6, n)), np.empty((n, n)), np.empty((m, 6)), np.zeros(n, dtype=np.bool_),
-            np.empty((8, 6)))
+            np.empty((8, 6)), np.empty(27 * LANES))
 
 
 @_jit
@@ -1221,7 +1343,7 @@ def _check_rows(base_ur, Q, T, G, Ga, arm_lo, arm_hi, dh, mount, lo, hi, region,
         _check_base_ur(Q, T, Ga, arm_lo, arm_hi, dh, mount, lo, hi, region, ptol, rtol, w,
                        branch_weight, out, ws[0], ws[7])
     else:
-        _check_joints(Q, T, G, lo, hi, region, ptol, rtol, w, out, known, P0)
+        _check_joints(Q, T, G, lo, hi, region, ptol, rtol, w, out, known, P0, ws[8])
 
 
 @_jit
