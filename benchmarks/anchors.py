@@ -90,7 +90,7 @@ REPEATS = 3
 #: one-target solvers timed on one thread only (their rows at more threads would repeat it)
 SERIAL_ONLY = ("rtb ik_NR (C++)", "pinocchio CLIK")
 #: seconds of untimed calls before each row's timed passes
-WARM_UP_S = 0.3
+WARM_UP_S = 1.0
 FK_TOL = {"float64": 1e-9, "float32": 1e-5}
 
 #: targets (b, 4, 4) float64, threads -> q (b, dof) in robkinet's order
@@ -337,9 +337,11 @@ def measure(name: str, solve: Solve, scn, T: torch.Tensor, batch: int, threads: 
     chunks = T.split(batch)
     # warm-up: at least WARM_UP_S of calls (at least one), so that every row starts as a loop
     # of calls runs: kernels loaded, this VM's cores out of idle (a core that idled for 0.5 s ran
-    # a 1,000-target call 1.5x slower for the next ~0.1 s: the second core idles through every
-    # one-thread row), and libgomp's workers done spinning after the last row's torch check
-    # (~10 ms, taking a core; benchmarks/thread_scaling.py --between measures what they cost)
+    # a 1,000-target call 1.5x slower for the next ~0.1 s; after a second of one-thread calls,
+    # the first ~0.45 s of two-thread calls ran 1.25x slower: the second core idles through
+    # every one-thread row), and libgomp's workers done spinning after the last row's torch
+    # check (~10 ms, taking a core; benchmarks/thread_scaling.py --between measures what they
+    # cost)
     end, i = time.perf_counter() + WARM_UP_S, 0
     while True:
         solve(chunks[i % len(chunks)], threads)
