@@ -303,8 +303,8 @@ def _fk(Q, i, G):
 def _sincos_lanes(X, S, C, n):
     """``S[:n], C[:n]`` = :func:`_sincos` of ``X[:n]``, bit for bit, in a loop without branches
     or calls (SIMD lanes): the quadrant's parity and signs from the float ``q`` (an integer
-    value: :func:`_sincos`'s ``n``) instead of its bits; libm's where ``|x| >= SINCOS_REDUCED``, inf or NaN (a second
-    pass, as :func:`_sincos`)."""
+    value: :func:`_sincos`'s ``n``) instead of its bits; libm's where ``|x| >= SINCOS_REDUCED``,
+    inf or NaN (a second pass, as :func:`_sincos`)."""
     for k in range(n):
         x = X[k]
         q = np.floor(x * _INV_PIO2 + 0.5)
