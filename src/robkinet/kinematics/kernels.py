@@ -173,12 +173,10 @@ SINCOS_REDUCED = 1e5
 
 
 @_jit(inline=True)
-def _sincos(x):
-    """``(sin x, cos x)`` within 1.2e-16 of libm's (``tests/test_lean.py``), about twice as
-    fast as the two libm calls (one reduction, no branch on the quadrant): the FK's joints
-    spend most of their time here. ``|x| >= SINCOS_REDUCED``, inf and NaN: libm's."""
-    if not abs(x) < SINCOS_REDUCED:
-        return math.sin(x), math.cos(x)
+def _reduced_sincos(x):
+    """``(n, s, c)``: ``x`` reduced by ``n`` quarter turns (``n`` an integer value, a float) and
+    fdlibm's sine and cosine polynomials of what is left (:func:`_sincos` and
+    :func:`_sincos_lanes` then pick and sign them by the quadrant)."""
     n = np.floor(x * _INV_PIO2 + 0.5)
     r = x - n * _PIO2_1
     w = n * _PIO2_1T
@@ -192,6 +190,17 @@ def _sincos(x):
     hz = 0.5 * z
     u = 1.0 - hz
     c = u + (((1.0 - u) - hz) + (z * p - y0 * y1))
+    return n, s, c
+
+
+@_jit(inline=True)
+def _sincos(x):
+    """``(sin x, cos x)`` within 1.2e-16 of libm's (``tests/test_lean.py``), about twice as
+    fast as the two libm calls (one reduction, no branch on the quadrant): the FK's joints
+    spend most of their time here. ``|x| >= SINCOS_REDUCED``, inf and NaN: libm's."""
+    if not abs(x) < SINCOS_REDUCED:
+        return math.sin(x), math.cos(x)
+    n, s, c = _reduced_sincos(x)
     k = int(n)  # the quadrant: sin, cos = (s, c), (c, -s), (-s, -c), (-c, s)
     odd = (k & 1) == 1
     a = c if odd else s
@@ -306,20 +315,7 @@ def _sincos_lanes(X, S, C, n):
     value: :func:`_sincos`'s ``n``) instead of its bits; libm's where ``|x| >= SINCOS_REDUCED``,
     inf or NaN (a second pass, as :func:`_sincos`)."""
     for k in range(n):
-        x = X[k]
-        q = np.floor(x * _INV_PIO2 + 0.5)
-        r = x - q * _PIO2_1
-        w = q * _PIO2_1T
-        y0 = r - w
-        y1 = (r - y0) - w
-        z = y0 * y0
-        v = z * y0
-        p = _S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * _S6)))
-        sn = y0 - ((z * (0.5 * y1 - v * p) - y1) - v * _S1)
-        p = z * (_C1 + z * (_C2 + z * (_C3 + z * (_C4 + z * (_C5 + z * _C6)))))
-        hz = 0.5 * z
-        u = 1.0 - hz
-        cs = u + (((1.0 - u) - hz) + (z * p - y0 * y1))
+        q, sn, cs = _reduced_sincos(X[k])
         half = np.floor(q * 0.5)  # q = 2 half + (q & 1); (q >> 1) & 1 = half mod 2
         odd = q - 2.0 * half != 0.0
         up = np.floor((q + 1.0) * 0.5)  # (q + 1) >> 1
