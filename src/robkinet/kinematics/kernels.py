@@ -7,9 +7,11 @@ They serve the fast path of ``sample()`` (:mod:`robkinet.methods.lean`), where t
 per-operation overhead (1–4 µs each, hundreds of operations per call) costs far more than the
 arithmetic. Each kernel is a scalar loop that follows the torch formulas it replaces operation
 for operation (:mod:`.chains`, :mod:`.urdf`, :mod:`.ur_ik`, :mod:`.transforms`,
-:mod:`robkinet.refine`), so the two agree to rounding (1e-15 on FK and Jacobians); everything a
-scenario adds (tolerances, loss weights, a mobile base's allowed region) comes in as plain
-numbers (:class:`~robkinet.scenarios.base.ScenarioKernelSpec`).
+:mod:`robkinet.refine`), so the two agree to rounding (1e-15 on FK and Jacobians); a few loops
+run several values side by side in SIMD lanes (every head's FK, :func:`_fk_lanes`, with the
+scalar FK's bits; the heads' angles, :func:`_atan2_lanes`), written without branches or calls
+so that the compiler can; everything a scenario adds (tolerances, loss weights, a mobile base's
+allowed region) comes in as plain numbers (:class:`~robkinet.scenarios.base.ScenarioKernelSpec`).
 
 This module needs numba (``pip install 'robkinet[fast]'``) and is imported only on the first
 fast call, never by ``import robkinet``. Kernels compile on their first call and are cached on
@@ -62,6 +64,9 @@ CHECK_COLUMNS = 4
 SCRATCH = 17
 #: answers whose poses :func:`_fk_lanes` computes at once (a check of more: in blocks of it)
 LANES = 16
+#: the size of :func:`_fk_lanes`' scratch: the poses (12 rows of LANES), a joint's transforms
+#: (12 rows), its coordinates, sines and cosines (3 rows)
+LANE_SCRATCH = 27 * LANES
 #: a placeholder pose (12 values) where none is known
 _NO_POSE = (1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0)
 
@@ -393,7 +398,7 @@ def fk_lanes(Q, pre, rk, rk2, ra, axis, prism, index, offset, tail):
     """The end poses ``(k, 4, 4)`` of ``Q (k, dof)`` by :func:`_fk_lanes`, :data:`LANES` at a
     time (the tests' entry point)."""
     k = Q.shape[0]
-    F = np.empty(27 * LANES)
+    F = np.empty(LANE_SCRATCH)
     G = _pack(pre, rk, rk2, ra, axis, prism, index, offset, tail)
     T = np.zeros((k, 4, 4))
     for first in range(0, k, LANES):
@@ -918,7 +923,7 @@ def check_joints(Q, T, pre, rk, rk2, ra, axis, prism, index, offset, tail, lo, h
     """
     out = np.empty((Q.shape[0], 4))
     _check_joints(Q, T, _pack(pre, rk, rk2, ra, axis, prism, index, offset, tail), lo, hi,
-                  region, ptol, rtol, w, out, False, _NO_POSE, np.empty(27 * LANES))
+                  region, ptol, rtol, w, out, False, _NO_POSE, np.empty(LANE_SCRATCH))
     return out
 
 
@@ -926,7 +931,7 @@ def check_joints(Q, T, pre, rk, rk2, ra, axis, prism, index, offset, tail, lo, h
 def _check_joints(Q, T, G, lo, hi, region, ptol, rtol, w, out, known, P0, F):
     """:func:`check_joints` of the packed chain ``G`` into ``out`` (its first 4 columns); with
     ``known``, ``P0`` is the pose of ``Q[0]`` (the bits FK gives), not computed again; else
-    the poses of several rows come from :func:`_fk_lanes` in ``F (27 · LANES,)``."""
+    the poses of several rows come from :func:`_fk_lanes` in ``F (LANE_SCRATCH,)``."""
     Tp = _pose(T)
     k = Q.shape[0]
     lanes = k > 1 and not known
@@ -1208,7 +1213,7 @@ def _workspace(n, m):
     branches; ``F``: :func:`_fk_lanes`'), made once per batch."""
     return (np.empty((SCRATCH, 4, 4)), np.empty((8, max(n, 6))), np.empty((6, n)),
             np.empty((6, n)), np.empty((n, n)), np.empty((m, 6)), np.zeros(n, dtype=np.bool_),
-            np.empty((8, 6)), np.empty(27 * LANES))
+            np.empty((8, 6)), np.empty(LANE_SCRATCH))
 
 
 @_jit
