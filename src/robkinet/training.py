@@ -112,7 +112,7 @@ def _initialise_from(sampler, source: str) -> dict:
         lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()] or [type(exc).__name__]
         raise InvalidInputError(f"init: {source}'s network does not fit this run's "
                                 f"({lines[min(1, len(lines) - 1)].rstrip('.')})") from None
-    weights = where / MODEL if (where / MODEL).exists() else where / CHECKPOINT
+    weights = _weights_file(where)
     try:
         stored = json.loads((where / CONFIG).read_text())
     except (OSError, ValueError):
@@ -347,6 +347,11 @@ def summarize(history: list[dict]) -> dict:
     }
 
 
+def _weights_file(run: Path) -> Path:
+    """A run directory's weights: its ``model.ckpt``, else its last checkpoint."""
+    return run / MODEL if (run / MODEL).exists() else run / CHECKPOINT
+
+
 def load_run(run_dir: str | Path, device: str = "cpu"):
     """The trained sampler stored in ``run_dir`` (its ``model.ckpt``, else its last checkpoint)."""
     from .methods import make_sampler
@@ -357,7 +362,7 @@ def load_run(run_dir: str | Path, device: str = "cpu"):
     run = Path(run_dir)
     if not run.is_dir():
         raise RunDirectoryError(f"run directory not found: {run}")
-    path = run / MODEL if (run / MODEL).exists() else run / CHECKPOINT
+    path = _weights_file(run)
     state = load_checkpoint(path)
     try:
         config = TrainConfig.from_saved(state["config"]).replace(device=device)

@@ -515,13 +515,17 @@ def _atan2_lanes(Y, X, out, n):
         out[k] = -r if y < 0.0 else r
     unusual = False  # (a separate pass: a store under a branch keeps the loop above in lanes)
     for k in range(n):
-        y, x = Y[k], X[k]
-        unusual |= not (abs(x) < math.inf and abs(y) < math.inf) or x == 0.0 or y == 0.0
+        unusual |= _atan2_unusual(Y[k], X[k])
     if unusual:
         for k in range(n):
-            y, x = Y[k], X[k]
-            if not (abs(x) < math.inf and abs(y) < math.inf) or x == 0.0 or y == 0.0:
-                out[k] = math.atan2(y, x)
+            if _atan2_unusual(Y[k], X[k]):
+                out[k] = math.atan2(Y[k], X[k])
+
+
+@_jit(inline=True)
+def _atan2_unusual(y, x):
+    """Whether :func:`_atan2_lanes` leaves ``atan2(y, x)`` to libm: a zero, inf or NaN."""
+    return not (abs(x) < math.inf and abs(y) < math.inf) or x == 0.0 or y == 0.0
 
 
 @_jit

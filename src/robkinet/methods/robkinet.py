@@ -49,18 +49,15 @@ class RobKiNet(NetworkSampler):
         weight, at = self.config.collision_weight, self.config.collision_at
         if not weight or self.scenario.collision is None:  # (no collision model: no cost)
             return err
-        if at != "step":
-            cost = self.scenario.collision_cost_unchecked(configs)
-            if cost is None:  # no collision model
-                return err
-            err = err + weight * cost
+        at_points = [configs] if at != "step" else []
         if at != "answer":
             # where one Newton step towards the target takes the answer: a network whose
             # answers hover clear of a board a few mm short of the pose has refinements that go
             # through it
-            cost = self.scenario.collision_cost_unchecked(
-                self.scenario.pose_step_unchecked(configs, targets))
-            if cost is not None:
+            at_points.append(self.scenario.pose_step_unchecked(configs, targets))
+        for q in at_points:
+            cost = self.scenario.collision_cost_unchecked(q)
+            if cost is not None:  # (None: the scenario has no differentiable collision cost)
                 err = err + weight * cost
         return err
 
