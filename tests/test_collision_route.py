@@ -113,8 +113,12 @@ def test_the_collision_aware_stage_is_one_call_keeping_each_targets_first_passin
     head that reached the pose, of every such target, in one collision-aware call, and each
     target keeps its best-ranked head that passes — what refining its heads one at a time,
     best first, gives. (The self-motion walks answer every one of these 3,000 targets before
-    this stage: they are turned off here, so that some targets reach it.)"""
+    this stage, and the second and third rounds of restarts all but one: they are turned off
+    here, so that some targets reach it.)"""
+    from robkinet.methods import base
+
     monkeypatch.setattr(collision_route.route(shelf._plan()), "walk", False)
+    monkeypatch.setattr(base, "RESTART_ROUNDS", 1)
 
     T = shelf.scenario.sample_targets(3000, seed=HELD_OUT_SEED, dtype=torch.float64)
     seen, sizes = [], []
@@ -144,7 +148,7 @@ def test_the_collision_aware_stage_is_one_call_keeping_each_targets_first_passin
     assert any(j > 0 for j, _ in expected.values())  # a later head's answer was kept
     for i, q in zip(rows.tolist(), got, strict=True):
         assert float((q - expected[i][1]).abs().max()) <= 1e-9
-    assert bool(ok.all())
+    assert int((~ok).sum()) == len(targets) - len(rows)  # the only misses: the stage's own
 
 
 # -- the self-motion walk ---------------------------------------------------------------------

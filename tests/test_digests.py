@@ -25,6 +25,10 @@ heads and the restarts before the collision-aware refinement: its ok flags are u
 answers of targets whose best head collides moved to another head's or a restart's. Its whole
 entry was rewritten when the shipped panda-shelf became the earlier one fine-tuned with the
 collision cost taken after a Newton step (``collision_at`` ``step``): new weights, so new answers.
+The ``refine`` entries of baxter, kinova and panda-shelf were rewritten when the refinement began
+to shorten steps longer than ``max_step`` (1.0) and stopped shrinking λ at 1e-9 instead of 1e-12:
+some refinements now take another path to another solution (baxter's target 16 by 3.4 rad on its
+last joint, kinova's by <= 0.005, panda-shelf's by <= 0.44); every ok flag stayed the same.
 """
 
 from __future__ import annotations

@@ -420,6 +420,38 @@ def test_kernel_fk_and_jacobian_match_every_chain_type_to_1e_12(tmp_path):
                   ).max() > 1e-12
 
 
+@pytest.mark.parametrize(("name", "tol"), [("ur5", 1e-7), ("panda", 1e-6)])
+def test_kernel_lm_takes_refines_steps_none_longer_than_max_step(name, tol):
+    """kernels.lm (the fast path's LM) against refine (torch) from random starts: the same
+    steps (the Panda, redundant, to 1e-6: its steps' self-motion parts are rounding magnified
+    by 1/λ), and a first step never longer than max_step in norm, as the uncapped one is on
+    most rows."""
+    from robkinet.refine import refine
+
+    s = rk.pretrained(name)
+    plan, scn = s._plan(), s.scenario
+    g = torch.Generator().manual_seed(5)
+    lo, hi = scn.lower.double(), scn.upper.double()
+    q = lo + (hi - lo) * torch.rand(2, 64, scn.out_dim, generator=g, dtype=torch.float64)
+    T = scn.robot.forward(q[0])
+    c_lo, c_hi, turn, rot, _, damp, ptol, rtol, max_step, _ = plan.lm_consts
+    assert max_step == 1.0  # refine's default, read by the plan
+    for iterations, cap in ((1, 0.3), (10, max_step), (1, math.inf)):
+        got = np.stack([plan.k.lm(a, t, *plan.chain, c_lo, c_hi, turn, plan.region, rot,
+                                  iterations, damp, ptol, rtol, cap)
+                        for a, t in zip(q[1].numpy(), T.numpy(), strict=True)])
+        want = refine(scn, q[1], T, iterations=iterations, max_step=cap).numpy()
+        assert np.abs(got - want).max() <= tol, (iterations, cap)
+        if iterations == 1:  # a full turn's joints wrap: the step is the shortest way round
+            moved = got - q[1].numpy()
+            moved = np.where(plan.turn, (moved + math.pi) % (2 * math.pi) - math.pi, moved)
+            length = np.linalg.norm(moved, axis=1)
+            if cap < math.inf:
+                assert length.max() <= cap + 1e-12
+            else:
+                assert (length > 0.5).mean() > 0.5
+
+
 def test_kernel_ur_ik_matches_the_torch_closed_form():
     pytest.importorskip("numba")
     from robkinet.kinematics import kernels

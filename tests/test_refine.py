@@ -166,7 +166,9 @@ def test_log_so3_inverts_the_exponential_up_to_and_near_pi():
 
 
 @pytest.mark.parametrize("bad", [{"iterations": 2.7}, {"iterations": -1}, {"damping": 0.0},
-                                 {"damping": float("nan")}])
+                                 {"damping": float("nan")}, {"max_step": 0.0},
+                                 {"max_step": float("nan")}, {"max_step": True},
+                                 {"max_step": "0.5"}])
 def test_refine_options_are_checked(bad):
     scn = rk.scenario("planar2")
     T = scn.sample_targets(4, seed=0)

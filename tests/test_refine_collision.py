@@ -121,7 +121,7 @@ def test_refine_rejects_a_bad_clearance(scn, bad):
 
 
 def test_targets_every_restart_misses_get_more_rounds_of_restarts(monkeypatch):
-    """Held-out targets 167 and 186 (of 300), asked one at a time: every head and the first 16 restarts
+    """Held-out targets 178 and 326 (of 1,000), asked one at a time: every head and the first 16 restarts
     end colliding; the next round of restarts answers them (the collision-aware refinement,
     which comes after the restarts, and the self-motion walks, which answer both before the
     restarts, are switched off here to show it)."""
@@ -132,7 +132,7 @@ def test_targets_every_restart_misses_get_more_rounds_of_restarts(monkeypatch):
     monkeypatch.setattr(refinement, "collision_aware", lambda scenario: False)
     monkeypatch.setattr(refinement, "walks_self_motion", lambda scenario: False)
     sampler = rk.pretrained("panda-shelf")  # a new sampler: its fast route reads the switch
-    T = sampler.scenario.sample_targets(300, seed=HELD_OUT_SEED, dtype=torch.float64)[[167, 186]]
+    T = sampler.scenario.sample_targets(1000, seed=HELD_OUT_SEED, dtype=torch.float64)[[178, 326]]
     answers = [sampler.sample(T[i : i + 1], refine=True) for i in range(2)]
     assert all(bool(ok[0]) and bool(sampler.scenario.check(q, T[i : i + 1]).ok[0])
                for i, (q, ok) in enumerate(answers))

@@ -4,13 +4,22 @@ The residual is the end effector's pose error ``r(q) = (p(q) − p*, log(R*ᵀ R
 and the rotation vector of the error in radians); scenarios that leave orientation free
 (``rotation_tolerance is None``, e.g. ``planar2``) use the position rows only. Each iteration
 solves ``(JᵀJ + λI) δ = −Jᵀr`` for every pair at once (``J`` from the chain's closed-form
-geometric Jacobian, :func:`residual_jacobian`), projects ``q + δ`` back into the
+geometric Jacobian, :func:`residual_jacobian`), shortens a step longer than ``max_step``
+(1.0 in norm, rad and m: far from the answer the linearised step overshoots, and ×10 steps of
+a small ``λ`` barely shorten it), projects ``q + δ`` back into the
 constraints — joints clamped to their limits (a joint held on a limit that the step pushes further
 out is frozen and the step re-solved without it), a joint whose range spans a full turn wrapped
 into it instead, then the scenario's own :meth:`~robkinet.scenarios.Scenario.project` (the
 AMMR moves its base out of the keep-out zone and into the workcell) — and keeps the step only if it
-lowers ``‖r‖²`` (then ``λ`` shrinks ×10, else it grows ×10, per pair). Everything runs in
-float64; the result comes back in the input's dtype.
+lowers ``‖r‖²`` (then ``λ`` shrinks ×10 down to 1e-9, else it grows ×10 up to 1e6, per
+pair). Everything runs in float64; the result comes back in the input's dtype.
+
+``λ``'s floor keeps the solve well posed for a redundant arm, whose ``JᵀJ`` is singular along
+the self-motion: that direction's component of a step is rounding error over ``λ``. At a
+floor of 1e-12 this code and the fast path's kernel (:func:`robkinet.kinematics.kernels.lm`,
+the same steps in another order of sums) ended 1e-5–1e-4 rad apart after 50 capped steps
+from random starts on the Panda; at 1e-9, within 4e-7 for 47 of 48 starts, and the shipped
+arms' answers take as many FK evaluations as before.
 
 The refinement works in the robot's full configuration space. For ``ammr-dc``, whose network
 answers only the base, that is the whole-body sense: the 9-DOF start is the base with the best
@@ -150,14 +159,15 @@ class _FullSpace:
 
 def refine(scenario, configs, targets, iterations: int = 10, damping: float = 1e-6,
            position_tol: float = 1e-9, rotation_tol: float = 1e-9,
-           clearance: float | None = None) -> torch.Tensor:
+           clearance: float | None = None, max_step: float = 1.0) -> torch.Tensor:
     """Refine ``configs (..., out_dim)`` (the scenario's output space) towards ``targets
     (..., 4, 4)`` with at most ``iterations`` LM steps; returns refined configs of the same shape
     and dtype, inside the constraints (see the module docstring).
 
     ``damping`` is the initial λ (per pair, adapted). Stops early once every pair is within
     ``position_tol`` metres and ``rotation_tol`` radians (rotation only where the scenario
-    constrains it).
+    constrains it). ``max_step``: the longest step (its norm over every coordinate, rad and m);
+    a longer one is shortened to it (``math.inf``: never).
 
     ``clearance`` (m; a scenario with an exact collision checker only): the residual gains the
     row :func:`clearance_residual` at that margin, so the steps also push every checked pair
@@ -172,6 +182,8 @@ def refine(scenario, configs, targets, iterations: int = 10, damping: float = 1e
     iterations = check_count(iterations, "iterations")
     if not (isinstance(damping, int | float) and math.isfinite(damping) and damping > 0):
         raise InvalidInputError(f"damping: expected a finite number > 0, got {damping!r}")
+    if isinstance(max_step, bool) or not (isinstance(max_step, int | float) and max_step > 0):
+        raise InvalidInputError(f"max_step: expected a number > 0 (math.inf: no cap), got {max_step!r}")
     if clearance is not None:
         if not collision_aware(scenario):
             raise InvalidInputError(f"clearance: {scenario.name} has no exact collision checker "
@@ -186,7 +198,8 @@ def refine(scenario, configs, targets, iterations: int = 10, damping: float = 1e
     T = targets.reshape(-1, 4, 4).to(dtype=torch.float64, device=configs.device)
     with torch.no_grad():
         q = space.project(space.to_full(configs.reshape(-1, scenario.out_dim).double(), T))
-        q = _lm(space, q, T, int(iterations), float(damping), position_tol, rotation_tol, clearance)
+        q = _lm(space, q, T, int(iterations), float(damping), position_tol, rotation_tol, clearance,
+                float(max_step))
     return scenario.inside_limits(space.from_full(q).to(dtype)).reshape(*batch, scenario.out_dim)
 
 
@@ -213,7 +226,13 @@ def _residual_jacobian(space, q, T, clearance):
     return torch.cat([r, c[:, None]], 1), torch.cat([J, g[:, None]], 1)
 
 
-def _lm(space, q, T, iterations, damping, position_tol, rotation_tol, clearance=None):
+def _capped(step: torch.Tensor, max_step: float) -> torch.Tensor:
+    """``step (n, dof)`` with every row longer than ``max_step`` shortened to it."""
+    norm = torch.sqrt((step * step).sum(-1, keepdim=True))
+    return torch.where(norm > max_step, step * (max_step / norm), step)
+
+
+def _lm(space, q, T, iterations, damping, position_tol, rotation_tol, clearance, max_step):
     """LM on the pairs not yet within tolerance (the active set shrinks as pairs converge):
     per iteration one FK of the trial step, and one Jacobian where the step was accepted.
     With a ``clearance``, the residual's last row is the collision residual and a pair is done
@@ -242,14 +261,14 @@ def _lm(space, q, T, iterations, damping, position_tol, rotation_tol, clearance=
         blocked = space.blocked(qa, step)
         if bool(blocked.any()):
             step = torch.where(blocked, 0.0, _step(Ja * (~blocked)[:, None, :], ra, la, eye))
-        q_new = space.project(qa + step)
+        q_new = space.project(qa + _capped(step, max_step))
         last = it == iterations - 1  # the last step needs no Jacobian
         if clearance is not None and not last:
             r_new, J_new = _residual_jacobian(space, q_new, T[act], clearance)
         else:
             r_new, J_new = _residual(space, q_new, T[act], clearance), None
         accept = (r_new * r_new).sum(-1) < (ra * ra).sum(-1)
-        lam[act] = torch.where(accept, (la / 10).clamp_min(1e-12), (la * 10).clamp_max(1e6))
+        lam[act] = torch.where(accept, (la / 10).clamp_min(1e-9), (la * 10).clamp_max(1e6))
         idx = act[accept]
         q[idx], r[idx] = q_new[accept], r_new[accept]
         if J_new is not None:

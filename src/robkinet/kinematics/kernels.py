@@ -714,7 +714,7 @@ def sample_one(a, f32, fkind, feat, Ws, bs, acts, gather, n_ang, squash, shift, 
                b_half, order, h_lo, h_hi, through, mode, heads, starts, refine, in_lo, in_hi, G,
                Ga, base_ur, arm_lo, arm_hi, dh, mount, lo, hi, region, ptol, rtol, w,
                branch_weight, c_lo, c_hi, turn, rotation, iterations, damping, lm_ptol, lm_rtol,
-               restart_iterations, Q, ok, which, C, orders):
+               max_step, restart_iterations, Q, ok, which, C, orders):
     """``sample(a, refine=refine)`` for one target ``a (4, 4)`` in one call: its heads
     (:func:`propose_one`, inside ``in_lo``/``in_hi``: the answers' dtype) into ``C (1, heads,
     d)`` and then :func:`answer_batch`'s answer over all its candidates (``G``, ``Ga``: the
@@ -732,7 +732,7 @@ def sample_one(a, f32, fkind, feat, Ws, bs, acts, gather, n_ang, squash, shift, 
     _answer_target(C, T, starts, 0, 0, heads + starts.shape[0], base_ur, refine, f32, in_lo,
                    in_hi, G, Ga, arm_lo, arm_hi, dh, mount, lo, hi, region, ptol, rtol, w,
                    branch_weight, c_lo, c_hi, turn, rotation, iterations, damping, lm_ptol,
-                   lm_rtol, restart_iterations, Q64, ok, which, orders, scratch)
+                   lm_rtol, max_step, restart_iterations, Q64, ok, which, orders, scratch)
     for j in range(d):  # (values of Q's dtype)
         Q[0, j] = Q64[0, j]
 
@@ -1222,24 +1222,25 @@ def _workspace(n, m):
 
 @_jit
 def lm(q0, Tt, pre, rk, rk2, ra, axis, prism, index, offset, tail, lo, hi, turn, region,
-       rotation, iterations, damping, ptol, rtol):
+       rotation, iterations, damping, ptol, rtol, max_step):
     """:func:`robkinet.refine` 's Levenberg–Marquardt for one pair, in the robot's whole
     configuration space: from ``q0 (dof,)``, projected first, towards ``Tt (4, 4)``, at most
-    ``iterations`` steps from damping ``damping``; stops once within ``ptol`` (and ``rtol``
-    where ``rotation``). ``turn``: joints wrapped instead of clamped; ``region``: the base's
-    rule (empty: none). Returns the refined ``q``."""
+    ``iterations`` steps from damping ``damping``, none longer than ``max_step``; stops once
+    within ``ptol`` (and ``rtol`` where ``rotation``). ``turn``: joints wrapped instead of
+    clamped; ``region``: the base's rule (empty: none). Returns the refined ``q``."""
     n = q0.shape[0]
     ws = _workspace(n, pre.shape[0])
     V = ws[1]
     for j in range(n):
         V[0, j] = q0[j]
     _lm(n, Tt, _pack(pre, rk, rk2, ra, axis, prism, index, offset, tail), lo, hi, turn, region,
-        rotation, iterations, damping, ptol, rtol, ws)
+        rotation, iterations, damping, ptol, rtol, max_step, ws)
     return V[0, :n].copy()
 
 
 @_jit
-def _lm(n, Tt, G, lo, hi, turn, region, rotation, iterations, damping, ptol, rtol, ws):
+def _lm(n, Tt, G, lo, hi, turn, region, rotation, iterations, damping, ptol, rtol, max_step,
+        ws):
     """:func:`lm` of the packed chain ``G`` in place on ``q = V[0, :n]``, in the workspace
     ``ws`` (:func:`_workspace`; rows 1-3 of its ``V``: the trial point, the step, the right-hand
     side); returns the end pose at the returned ``q`` (12 values, the bits FK gives).
@@ -1263,7 +1264,7 @@ def _lm(n, Tt, G, lo, hi, turn, region, rotation, iterations, damping, ptol, rto
         rn = _residual(Pn, Tp, rotation)
         if it == 0 or _sq(rn, m) < _sq(r, m):
             if it > 0:
-                lam = max(lam / 10, 1e-12)
+                lam = max(lam / 10, 1e-9)
                 for j in range(n):
                     V[0, j] = V[1, j]
             r = rn
@@ -1297,6 +1298,14 @@ def _lm(n, Tt, G, lo, hi, turn, region, rotation, iterations, damping, ptol, rto
                     anyb = True
             if not anyb:
                 break
+        s = 0.0  # a step longer than max_step is shortened to it (refine._capped)
+        for j in range(n):
+            s += V[2, j] * V[2, j]
+        s = math.sqrt(s)
+        if s > max_step:
+            f = max_step / s
+            for j in range(n):
+                V[2, j] = V[2, j] * f
         for j in range(n):  # the trial point, projected (_project, written out here)
             v = V[0, j] + V[2, j]
             if turn[j] and (v < lo[j] or v > hi[j]):
@@ -1354,7 +1363,7 @@ def _check_rows(base_ur, Q, T, G, Ga, arm_lo, arm_hi, dh, mount, lo, hi, region,
 @_jit
 def _refined(c, res_row, T, base_ur, f32, in_lo, in_hi, G, Ga, arm_lo, arm_hi, dh, mount, lo,
              hi, region, ptol, rtol, w, branch_weight, c_lo, c_hi, turn, rotation, iterations,
-             damping, lm_ptol, lm_rtol, out, res1, ws):
+             damping, lm_ptol, lm_rtol, max_step, out, res1, ws):
     """``out (1, d)`` = the refinement of answer ``c`` (its check row ``res_row``: the arm
     branch of a base) in the answers' dtype (``f32``: float32 values) inside
     ``in_lo``/``in_hi``; returns whether it passes the check (``refine_answers`` for one
@@ -1368,7 +1377,7 @@ def _refined(c, res_row, T, base_ur, f32, in_lo, in_hi, G, Ga, arm_lo, arm_hi, d
         for j in range(6):
             V[0, d + j] = res_row[4 + j]
     P = _lm(n, T, G, c_lo, c_hi, turn, region, rotation, iterations, damping, lm_ptol, lm_rtol,
-            ws)
+            max_step, ws)
     same = not base_ur
     for j in range(d):
         qj = V[0, j]
@@ -1385,8 +1394,8 @@ def _refined(c, res_row, T, base_ur, f32, in_lo, in_hi, G, Ga, arm_lo, arm_hi, d
 @_jit(nogil=True)
 def answer_batch(C, T, starts, first, last, span, refine, f32, in_lo, in_hi, G, Ga, base_ur,
                  arm_lo, arm_hi, dh, mount, lo, hi, region, ptol, rtol, w, branch_weight, c_lo,
-                 c_hi, turn, rotation, iterations, damping, lm_ptol, lm_rtol, restart_iterations,
-                 Q, ok, which, orders):
+                 c_hi, turn, rotation, iterations, damping, lm_ptol, lm_rtol, max_step,
+                 restart_iterations, Q, ok, which, orders):
     """``Sampler.sample(targets, refine=refine)`` for targets ``first … last - 1`` of a batch,
     each on its own: ``C (n, heads, d)`` every head's answer (float64 values of the answers'
     dtype, inside ``in_lo``/``in_hi``), ``T (n, 4, 4)`` the targets.
@@ -1409,7 +1418,7 @@ def answer_batch(C, T, starts, first, last, span, refine, f32, in_lo, in_hi, G, 
         _answer_target(C, T, starts, i, span[i, 0], span[i, 1], base_ur, refine, f32, in_lo,
                        in_hi, G, Ga, arm_lo, arm_hi, dh, mount, lo, hi, region, ptol, rtol, w,
                        branch_weight, c_lo, c_hi, turn, rotation, iterations, damping, lm_ptol,
-                       lm_rtol, restart_iterations, Q, ok, which, orders, scratch)
+                       lm_rtol, max_step, restart_iterations, Q, ok, which, orders, scratch)
 
 
 @_jit
@@ -1424,7 +1433,7 @@ def _answer_scratch(h, d, n_starts, base_ur, m):
 @_jit
 def _answer_target(C, T, starts, i, begin, end, base_ur, refine, f32, in_lo, in_hi, G, Ga,
                    arm_lo, arm_hi, dh, mount, lo, hi, region, ptol, rtol, w, branch_weight, c_lo,
-                   c_hi, turn, rotation, iterations, damping, lm_ptol, lm_rtol,
+                   c_hi, turn, rotation, iterations, damping, lm_ptol, lm_rtol, max_step,
                    restart_iterations, Q, ok, which, orders, scratch):
     """Target ``i`` of :func:`answer_batch` (candidates ``begin <= k < end``), with the packed
     chains ``G``, ``Ga`` and :func:`_answer_scratch`'s arrays."""
@@ -1453,7 +1462,8 @@ def _answer_target(C, T, starts, i, begin, end, base_ur, refine, f32, in_lo, in_
             passed = res[b, 0] != 0
         elif _refined(C[i, j], res[j], Tt, base_ur, f32, in_lo, in_hi, G, Ga, arm_lo, arm_hi,
                       dh, mount, lo, hi, region, ptol, rtol, w, branch_weight, c_lo, c_hi,
-                      turn, rotation, iterations, damping, lm_ptol, lm_rtol, ref, res1, ws):
+                      turn, rotation, iterations, damping, lm_ptol, lm_rtol, max_step, ref,
+                      res1, ws):
             _copy_row(ref[0], Q[i])  # the refinement replaces the proposal (an original
             passed = True  # that passed is kept only where its refinement fails)
         elif k == 0:
@@ -1471,7 +1481,7 @@ def _answer_target(C, T, starts, i, begin, end, base_ur, refine, f32, in_lo, in_
             if _refined(starts[r], rs[r], Tt, base_ur, f32, in_lo, in_hi, G, Ga, arm_lo,
                         arm_hi, dh, mount, lo, hi, region, ptol, rtol, w, branch_weight, c_lo,
                         c_hi, turn, rotation, restart_iterations, damping, lm_ptol, lm_rtol,
-                        ref, res1, ws):
+                        max_step, ref, res1, ws):
                 _copy_row(ref[0], Q[i])
                 passed = True
                 which[i] = h + r

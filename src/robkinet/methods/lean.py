@@ -268,7 +268,8 @@ class Plan:
         self._starts = {}
         defaults = inspect.signature(refinement.refine).parameters
         self.lm_options = tuple(defaults[n].default for n in
-                                ("iterations", "damping", "position_tol", "rotation_tol"))
+                                ("iterations", "damping", "position_tol", "rotation_tol",
+                                 "max_step"))
         # -- the batch kernels' constant arguments, made once: the check's after the chain
         # (the arm's chain and limits, DH table and mount, the limits, region, tolerances, loss
         # weights, branch weight) and the refinement's
