@@ -1107,43 +1107,49 @@ def _check_base_ur(B, T, Ga, arm_lo, arm_hi, dh, mount, lo, hi, region, ptol, rt
 @_jit(inline=True)
 def _step(J, m, n, r, lam, blocked, A, V):
     """``V[2, :n]`` = ``−(JᵀJ + λI)⁻¹ Jᵀ r`` (``J[:m]``, the residual ``r``: 6 values) with the
-    ``blocked`` columns of ``J`` zeroed, by LU with partial pivoting; ``A (n, n)`` and the
-    right-hand side ``V[3, :n]``: scratch."""
-    for i in range(n):
-        for j in range(i + 1):  # JᵀJ is symmetric: a product's terms commute, the same bits
+    ``blocked`` columns of ``J`` zeroed, by Cholesky (``JᵀJ + λI`` is symmetric positive
+    definite: ``λ >= 1e-9``); ``A (n, n)``: scratch (its lower triangle), the right-hand side
+    ``V[3, :n]`` too. (The torch path solves by LU: the same step to rounding.)"""
+    for i in range(n):  # the lower triangle of JᵀJ + λI and −Jᵀr, every column at first
+        for j in range(i + 1):
             s = 0.0
-            if not (blocked[i] or blocked[j]):
-                for k in range(m):
-                    s += J[k, i] * J[k, j]
-            if i == j:
-                A[i, i] = s + lam
-            else:
-                A[i, j] = s
-                A[j, i] = s
-        s = 0.0
-        if not blocked[i]:
             for k in range(m):
-                s += J[k, i] * r[k]
+                s += J[k, i] * J[k, j]
+            A[i, j] = s
+        A[i, i] += lam
+        s = 0.0
+        for k in range(m):
+            s += J[k, i] * r[k]
         V[3, i] = -s
-    for k in range(n):  # A x = b, b = V[3], x = V[2]
-        p, big = k, abs(A[k, k])
-        for i in range(k + 1, n):
-            if abs(A[i, k]) > big:
-                p, big = i, abs(A[i, k])
-        if p != k:
-            for j in range(n):
-                A[k, j], A[p, j] = A[p, j], A[k, j]
-            V[3, k], V[3, p] = V[3, p], V[3, k]
-        for i in range(k + 1, n):
-            f = A[i, k] / A[k, k]
-            for j in range(k + 1, n):
-                A[i, j] -= f * A[k, j]
-            V[3, i] -= f * V[3, k]
-    for i in range(n - 1, -1, -1):
+    for i in range(n):  # a blocked column: its row and column of the system are λ's alone
+        if blocked[i]:
+            for j in range(i):
+                A[i, j] = 0.0
+            for j in range(i + 1, n):
+                A[j, i] = 0.0
+            A[i, i] = lam
+            V[3, i] = 0.0
+    for j in range(n):  # A = L Lᵀ: L below A's diagonal, 1 / L's diagonal on it
+        d = A[j, j]
+        for k in range(j):
+            d -= A[j, k] * A[j, k]
+        inv = 1.0 / math.sqrt(d)
+        A[j, j] = inv
+        for i in range(j + 1, n):
+            s = A[i, j]
+            for k in range(j):
+                s -= A[i, k] * A[j, k]
+            A[i, j] = s * inv
+    for i in range(n):  # L y = b, y in V[3]
         s = V[3, i]
-        for j in range(i + 1, n):
-            s -= A[i, j] * V[2, j]
-        V[2, i] = s / A[i, i]
+        for k in range(i):
+            s -= A[i, k] * V[3, k]
+        V[3, i] = s * A[i, i]
+    for i in range(n - 1, -1, -1):  # Lᵀ x = y, x in V[2]
+        s = V[3, i]
+        for k in range(i + 1, n):
+            s -= A[k, i] * V[2, k]
+        V[2, i] = s * A[i, i]
 
 
 @_jit
@@ -1262,23 +1268,23 @@ def _lm(n, Tt, G, lo, hi, turn, region, rotation, iterations, damping, ptol, rto
     while True:
         Pn = _frames(V, 1, G, ZO)
         rn = _residual(Pn, Tp, rotation)
-        if it == 0 or _sq(rn, m) < _sq(r, m):
+        accepted = it == 0 or _sq(rn, m) < _sq(r, m)
+        if accepted:
             if it > 0:
                 lam = max(lam / 10, 1e-9)
                 for j in range(n):
                     V[0, j] = V[1, j]
             r = rn
             P = Pn
-            if it < iterations or it == 0:  # the last step needs no Jacobian
-                _jac_from(P, ZO, G, Jg)
-                _residual_jacobian(Jg, Tp, rotation, r, J)
         else:
             lam = min(lam * 10, 1e6)
-        if it == iterations:
-            break
-        if (math.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2]) <= ptol
+        if it == iterations or (
+                math.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2]) <= ptol
                 and (not rotation or math.sqrt(r[3] * r[3] + r[4] * r[4] + r[5] * r[5]) <= rtol)):
             break
+        if accepted:  # a new point's Jacobian (none for the last point, nor one within tolerance)
+            _jac_from(P, ZO, G, Jg)
+            _residual_jacobian(Jg, Tp, rotation, r, J)
         for j in range(n):
             blocked[j] = False
         for attempt in range(2):
