@@ -19,10 +19,13 @@ limits) after each anchor's answer is put in RobKiNet's joint order; before anyt
 each anchor's FK of the same configurations must agree with RobKiNet's (1e-9 in float64, 1e-5
 for the float32 pytorch-kinematics chain) or the script stops.
 
-Timing: the targets are cut into batches of each ``--batches`` size; one untimed warm-up call
-on one target, then 3 timed passes over all targets. us/target = pass time / targets (min and
-median of the passes); success = share of answers that pass, over the 3 passes; solutions/s =
-success x targets / median pass time; "x ik_LM" = solutions/s over ik_LM's in the same block.
+Timing: the targets are cut into batches of each ``--batches`` size; at least 1 s of untimed
+calls, then timed passes over all targets: at least 3, and more until they took 1 s (the same
+rule for every solver: a fast solver's 3 passes would be a few tens of milliseconds, at the
+mercy of a moment's slowdown of this VM, against a slow one's second). us/target = pass time /
+targets (min and median of the passes); success = share of answers that pass, over the passes;
+solutions/s = success x targets / median pass time; "x ik_LM" = solutions/s over ik_LM's in the
+same block.
 
 Recipe (the extra installs roboticstoolbox-python, pin, pytorch-kinematics, example-robot-data):
 
@@ -86,7 +89,9 @@ NR = {"ilimit": 30, "slimit": 100, "tol": 5e-7, "joint_limits": True, "pinv": Tr
 CLIK = {"iterations": 30, "starts": 100, "eps": 1e-6, "damping": 1e-6}
 #: pytorch-kinematics PseudoInverseIK
 PK = {"num_retries": 10, "max_iterations": 50, "pos_tolerance": 1e-3, "rot_tolerance": math.radians(1)}
+#: timed passes per row: at least REPEATS, and more until they took at least TIMED_S seconds
 REPEATS = 3
+TIMED_S = 1.0
 #: one-target solvers timed on one thread only (their rows at more threads would repeat it)
 SERIAL_ONLY = ("rtb ik_NR (C++)", "pinocchio CLIK")
 #: seconds of untimed calls before each row's timed passes
@@ -349,7 +354,7 @@ def measure(name: str, solve: Solve, scn, T: torch.Tensor, batch: int, threads: 
         if time.perf_counter() >= end:
             break
     times, answers = [], []
-    for _ in range(REPEATS):
+    while len(times) < REPEATS or sum(times) < TIMED_S:
         t0 = time.perf_counter()
         answers.append(torch.cat([solve(c, threads) for c in chunks]))
         times.append(time.perf_counter() - t0)
@@ -403,15 +408,18 @@ def header(args, arm: Arm, scn, fk_err: dict[str, float], n: int) -> list[str]:
         f"||log6|| < {CLIK['eps']:g}; one call per target",
         f"- pytorch-kinematics PseudoInverseIK: float32 chain, batched, retries "
         f"{PK['num_retries']}, <= {PK['max_iterations']} iterations, its tolerances 1 mm / 1 deg",
-        f"- timing: {REPEATS} passes over all targets after >= {WARM_UP_S} s of untimed calls "
+        f"- timing: >= {REPEATS} passes over all targets, and more until they took >= {TIMED_S} s, "
+        f"after >= {WARM_UP_S} s of untimed calls "
         "(the cores out of idle, libgomp's workers done spinning after the last row's torch "
         "check), answers checked after the passes; us/target min / "
         "median of the passes; success over the passes; solutions/s = success x targets / median "
         "pass; x ik_LM = solutions/s over ik_LM's in the same block; with 2 threads robkinet "
         "uses torch's and its kernels' threads, the one-target solvers (ik_LM, ik_NR, CLIK) run on one "
         "(they hold the GIL: two Python threads ran slower than one), and x ik_LM at T threads "
-        "compares with T x ik_LM's solutions/s on one thread at that batch size (perfect "
-        "scaling on T processes, an upper bound not measured)",
+        "compares with T x ik_LM's solutions/s on one thread in the same block, timed seconds "
+        "after robkinet's rows (perfect scaling on T processes, an upper bound not measured; "
+        "this VM's speed drifts from minute to minute, so a block's rows are compared with "
+        "each other, not with another block's)",
         f"- versions: {versions}, robkinet {rk.__version__}",
         *([f"- rows left out (--skip): {args.skip}"] if args.skip else []),
         "",
@@ -419,11 +427,10 @@ def header(args, arm: Arm, scn, fk_err: dict[str, float], n: int) -> list[str]:
 
 
 def table(rows: list[Row]) -> list[str]:
-    # ik_LM at T threads: T x its one-thread rate at that batch size (perfect scaling on T
-    # processes; it holds the GIL, so it was timed on one)
-    one = {r.batch: r.per_second for r in rows if r.solver.startswith("rtb ik_LM") and r.threads == 1}
-    lm = {(r.threads, r.batch): r.threads * one[r.batch] if r.batch in one else r.per_second
-          for r in rows if r.solver.startswith("rtb ik_LM")}
+    # ik_LM at T threads: T x its rate timed on one thread in the same block, seconds from the
+    # other rows (perfect scaling on T processes; it holds the GIL, so it runs on one)
+    lm = {(r.threads, r.batch): r.threads * r.per_second for r in rows
+          if r.solver.startswith("rtb ik_LM")}
     out = ["| threads | batch | solver | success % | us/target min | us/target median | solutions/s "
            "| x ik_LM |", "|---:|---:|---|---:|---:|---:|---:|---:|"]
     for r in rows:
@@ -460,7 +467,7 @@ def bench(arm: Arm, args) -> tuple[str, list[Row], object]:
 def suite_table(results: dict[str, tuple[list[Row], object]]) -> list[str]:
     """One line per arm: DOF, its shipped sampler's training seconds (metrics.json), robkinet's
     raw and refined success, and refined µs/target and × ik_LM at every (threads, batch) (at T
-    threads against T × ik_LM's one-thread rate, as :func:`table`)."""
+    threads against T × ik_LM's rate on one thread in the same block, as :func:`table`)."""
     from robkinet.pretrained import pretrained_dir
 
     keys = sorted({(r.threads, r.batch) for rows, _ in results.values() for r in rows})
@@ -474,7 +481,7 @@ def suite_table(results: dict[str, tuple[list[Row], object]]) -> list[str]:
         ref = [r.success for r in rows if r.solver == "robkinet refined"]
         cells = []
         for t, b in keys:
-            mine, lm = by.get((t, b, "robkinet refined")), by.get((1, b, "rtb ik_LM (C++)"))
+            mine, lm = by.get((t, b, "robkinet refined")), by.get((t, b, "rtb ik_LM (C++)"))
             cells.append(f"{mine.us_median:.0f}, {mine.per_second / (t * lm.per_second):.2f}×"
                          if mine and lm and lm.per_second else "n/a")  # as table() compares
         out.append(f"| {name} | {scn.robot.dof} | {summary['train_seconds']:.0f} | "
