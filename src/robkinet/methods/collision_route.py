@@ -35,7 +35,8 @@ and ``ok`` are the ordinary path's (``tests/test_collision_route.py``), except f
 nothing answers: its answer is the best head's refinement, or (where that misses the pose and
 the head as proposed reaches it but collides) the head as proposed.
 
-On the 1,000 held-out panda-shelf targets (scratch, 1 thread): the best head's refinement
+On the 1,000 held-out panda-shelf targets (scratch, 1 thread, before the refinement's step cap
+of 2026-12-24, which changes which refinements reach the pose): the best head's refinement
 collides for 208 of them, 29 after the other heads, the head walks answer 24 of those, the
 restarts the other 5; none reaches step 6 (245, 89, 68 and 21 with the network shipped before
 2026-12-24, trained with the collision cost at its answers rather than after a Newton step).
