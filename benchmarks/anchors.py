@@ -45,6 +45,7 @@ import math
 import os
 import statistics
 import sys
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -367,6 +368,44 @@ def measure(name: str, solve: Solve, scn, T: torch.Tensor, batch: int, threads: 
                success * n / median)
 
 
+def two_cores(seconds: float = 3.0, n: int = 2_000_000) -> tuple[int, float, float] | None:
+    """Whether this machine's two cores are both there when asked: for ``seconds``, a compiled
+    loop (~6 ms) on one thread, then the same loop on two threads at once. Returns ``(pairs,
+    median of slower-of-two / alone, share of pairs where the slower took >= 1.5x)``, or
+    ``None`` without numba. On a VM whose second core the host takes away now and then, the
+    share is what a 2-thread row's passes risk and ``ik_LM``'s credited perfect scaling never
+    does."""
+    try:
+        import numba
+    except ImportError:
+        return None
+
+    @numba.njit(nogil=True, cache=False)
+    def loop(k):
+        s = 0.0
+        for i in range(k):
+            s += math.sqrt(i * 1.0001)
+        return s
+
+    def timed(out, i):
+        t0 = time.perf_counter()
+        loop(n)
+        out[i] = time.perf_counter() - t0
+
+    loop(10)
+    ratios, end = [], time.perf_counter() + seconds
+    while time.perf_counter() < end:
+        alone, pair = [0.0], [0.0, 0.0]
+        timed(alone, 0)
+        threads = [threading.Thread(target=timed, args=(pair, i)) for i in range(2)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        ratios.append(max(pair) / alone[0])
+    return len(ratios), statistics.median(ratios), sum(r >= 1.5 for r in ratios) / len(ratios)
+
+
 def run(scn, table: dict[str, Solve], T, batches, threads_list, seed: int) -> list[Row]:
     rows = []
     for threads in threads_list:
@@ -386,7 +425,19 @@ def run(scn, table: dict[str, Solve], T, batches, threads_list, seed: int) -> li
 # -- report ---------------------------------------------------------------------------------
 
 
-def header(args, arm: Arm, scn, fk_err: dict[str, float], n: int) -> list[str]:
+def cores_line(before, after) -> str:
+    """The header's line on :func:`two_cores`, run before and after an arm's rows."""
+    if before is None or after is None:
+        return "- two cores side by side: not measured (needs numba)"
+    return ("- two cores side by side (a ~6 ms compiled loop on each of two threads at once "
+            "against one alone, 3 s before and after the rows): the slower of the two took "
+            f">= 1.5x the lone loop in {100 * before[2]:.1f} % of {before[0]} pairs before and "
+            f"{100 * after[2]:.1f} % of {after[0]} after (median ratio {before[1]:.2f} / "
+            f"{after[1]:.2f}); a 2-thread row is slowed when it happens, ik_LM's credited "
+            "scaling never is")
+
+
+def header(args, arm: Arm, scn, fk_err: dict[str, float], n: int, cores: str) -> list[str]:
     fk = ", ".join(f"{k} {e:.1e}" for k, e in fk_err.items())
     versions = ", ".join(f"{p} {metadata.version(p)}" for p in (
         "torch", "numpy", "roboticstoolbox-python", "pin", "pytorch-kinematics", "example-robot-data"))
@@ -420,6 +471,7 @@ def header(args, arm: Arm, scn, fk_err: dict[str, float], n: int) -> list[str]:
         "after robkinet's rows (perfect scaling on T processes, an upper bound not measured; "
         "this VM's speed drifts from minute to minute, so a block's rows are compared with "
         "each other, not with another block's)",
+        cores,
         f"- versions: {versions}, robkinet {rk.__version__}",
         *([f"- rows left out (--skip): {args.skip}"] if args.skip else []),
         "",
@@ -460,8 +512,10 @@ def bench(arm: Arm, args) -> tuple[str, list[Row], object]:
     table_, fk_err = solvers(scn, sampler, arm, args.seed)
     skip = [w.strip() for w in args.skip.split(",") if w.strip()]
     table_ = {k: v for k, v in table_.items() if not any(w in k for w in skip)}
+    before = two_cores() if max(args.threads) > 1 else None
     rows = run(scn, table_, T, batches, args.threads, args.seed)
-    return "\n".join(header(args, arm, scn, fk_err, len(T)) + table(rows)) + "\n", rows, scn
+    cores = cores_line(before, two_cores() if before is not None else None)
+    return "\n".join(header(args, arm, scn, fk_err, len(T), cores) + table(rows)) + "\n", rows, scn
 
 
 def suite_table(results: dict[str, tuple[list[Row], object]]) -> list[str]:
