@@ -40,6 +40,7 @@ shipped sampler gets the anchors' rows only.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import os
@@ -368,13 +369,10 @@ def measure(name: str, solve: Solve, scn, T: torch.Tensor, batch: int, threads: 
                success * n / median)
 
 
-def two_cores(seconds: float = 3.0, n: int = 2_000_000) -> tuple[int, float, float] | None:
-    """Whether this machine's two cores are both there when asked: for ``seconds``, a compiled
-    loop (~6 ms) on one thread, then the same loop on two threads at once. Returns ``(pairs,
-    median of slower-of-two / alone, share of pairs where the slower took >= 1.5x)``, or
-    ``None`` without numba. On a VM whose second core the host takes away now and then, the
-    share is what a 2-thread row's passes risk and ``ik_LM``'s credited perfect scaling never
-    does."""
+@functools.cache
+def _compiled_loop():
+    """:func:`two_cores`' loop, compiled once (``None`` without numba): a sum of square roots
+    that releases the GIL."""
     try:
         import numba
     except ImportError:
@@ -386,6 +384,20 @@ def two_cores(seconds: float = 3.0, n: int = 2_000_000) -> tuple[int, float, flo
         for i in range(k):
             s += math.sqrt(i * 1.0001)
         return s
+
+    return loop
+
+
+def two_cores(seconds: float = 3.0, n: int = 2_000_000) -> tuple[int, float, float] | None:
+    """Whether this machine's two cores are both there when asked: for ``seconds``, a compiled
+    loop (~6 ms) on one thread, then the same loop on two threads at once. Returns ``(pairs,
+    median of slower-of-two / alone, share of pairs where the slower took >= 1.5x)``, or
+    ``None`` without numba. On a VM whose second core the host takes away now and then, the
+    share is what a 2-thread row's passes risk and ``ik_LM``'s credited perfect scaling never
+    does."""
+    loop = _compiled_loop()
+    if loop is None:
+        return None
 
     def timed(out, i):
         t0 = time.perf_counter()
