@@ -573,22 +573,93 @@ def test_kernels_cache_in_a_temporary_folder_where_no_other_place_is_writable():
     assert kind == "FunctionCache" and "robkinet-numba" in folder
 
 
-def test_a_balanced_batch_is_cut_in_shrinking_chunks_that_cover_it_once_in_order():
-    """lean._chunks (guided scheduling of a batch's answers over its threads): consecutive
-    ranges covering [0, n) exactly once, none below MIN_CHUNK but the last, none growing, the
-    first a 1 / (2 threads) share; then None for every later ask."""
-    for n, threads in ((1000, 2), (71, 2), (64, 4), (5000, 3), (9, 2)):
-        take = lean._chunks(n, threads)
-        parts = []
-        while (part := next(take)) is not None:
-            parts.append(part)
-        assert next(take) is None and next(take) is None
-        assert parts[0][0] == 0 and parts[-1][1] == n
-        assert all(a[1] == b[0] for a, b in zip(parts[:-1], parts[1:], strict=True))
-        sizes = [b - a for a, b in parts]
-        assert all(s >= lean.MIN_CHUNK for s in sizes[:-1]) and min(sizes) > 0
-        assert sizes == sorted(sizes, reverse=True)
-        assert sizes[0] == max(lean.MIN_CHUNK, -(-n // (2 * threads))) or sizes[0] == n
+def _drained(n, threads, propose=True, answer=True):
+    """What one thread draining a lean._Schedule of n targets on `threads` threads runs, in
+    order: ("p" | "a", first, last)."""
+    got = []
+    schedule = lean._Schedule(n, threads, (lambda a, b: got.append(("p", a, b))) if propose
+                              else None, (lambda a, b: got.append(("a", a, b))) if answer
+                              else None)
+    schedule.drain()
+    assert schedule.take() is None
+    return got
+
+
+def test_a_batch_is_proposed_in_equal_parts_then_answered_in_shrinking_chunks_once_in_order():
+    """lean._Schedule (a batch's work over its threads): the proposal first, in one equal part
+    per thread covering [0, n) in order; then the answers, covering [0, n) exactly once in
+    order, each chunk inside one proposed part, none below MIN_CHUNK (but a part's whole
+    remainder), shrinking within a part but for a remainder joined to the last, the first a
+    1 / (2 threads) share of the batch; answers alone without a proposal, a proposal alone
+    without answers."""
+    for n, threads in ((1000, 2), (71, 2), (64, 4), (5000, 3), (9, 2), (1003, 2)):
+        got = _drained(n, threads)
+        props = [(a, b) for k, a, b in got if k == "p"]
+        answers = [(a, b) for k, a, b in got if k == "a"]
+        assert got[:threads] == [("p", a, b) for a, b in props] and len(props) == threads
+        assert props == [(round(i * n / threads), round((i + 1) * n / threads))
+                         for i in range(threads)]
+        assert answers[0][0] == 0 and answers[-1][1] == n
+        assert all(a[1] == b[0] for a, b in zip(answers[:-1], answers[1:], strict=True))
+        for a, b in props:
+            sizes = [d - c for c, d in answers if a <= c < b]
+            assert sum(sizes) == b - a and all(c < b or d <= b for c, d in answers if c < b)
+            assert all(s >= lean.MIN_CHUNK for s in sizes) or sizes == [b - a]
+            assert sizes[:-1] == sorted(sizes[:-1], reverse=True)
+            assert len(sizes) < 2 or sizes[-1] < sizes[-2] + lean.MIN_CHUNK
+        first = max(lean.MIN_CHUNK, -(-n // (2 * threads)))
+        assert answers[0][1] in (first, props[0][1])
+    got = _drained(500, 2, propose=False)
+    assert {k for k, _, _ in got} == {"a"} and sum(b - a for _, a, b in got) == 500
+    assert _drained(500, 2, answer=False) == [("p", 0, 250), ("p", 250, 500)]
+
+
+def test_a_batch_on_threads_answers_a_stalled_threads_share_elsewhere_and_stops_on_a_failure():
+    """lean._in_parts on 2 pool threads: while one thread's proposal is held up, the other
+    answers every target of its own part, then the held part's once it is proposed; every
+    target is answered once, after its proposal. A proposal that raises raises from
+    _in_parts, and its part is never answered."""
+    import threading
+    import time
+
+    n = 200
+    held = threading.Event()
+    proposed, answered, lock = set(), [], threading.Lock()
+
+    def propose(a, b):
+        if a == 0:
+            assert held.wait(10)
+        with lock:
+            proposed.update(range(a, b))
+
+    def answer(a, b):
+        with lock:
+            assert set(range(a, b)) <= proposed
+            answered.extend(range(a, b))
+            if sorted(answered) == list(range(100, 200)):
+                held.set()  # the other part done while this one was held
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        start = time.perf_counter()
+        lean._in_parts(n, propose, answer)
+        assert time.perf_counter() - start < 10
+        assert held.is_set() and sorted(answered) == list(range(n))
+
+        def broken(a, b):
+            if a == 0:
+                time.sleep(0.05)
+                raise RuntimeError("part 0")
+            proposed.update(range(a, b))
+
+        proposed.clear()
+        answered.clear()
+        with pytest.raises(RuntimeError, match="part 0"):
+            lean._in_parts(n, broken, answer)
+        assert not set(answered) & set(range(100))
+    finally:
+        torch.set_num_threads(threads)
 
 
 @pytest.mark.parametrize("name", FAST)

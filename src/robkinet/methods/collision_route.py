@@ -106,10 +106,11 @@ class CollisionRoute:
                              reach, which, orders)
         return torch.from_numpy(Q.astype(npdt)), torch.from_numpy(ok)
 
-    def answer_batch(self, cand: torch.Tensor, targets: torch.Tensor, refine: bool = False):
-        """:meth:`lean.Plan.answer_batch` with the collision check."""
-        npdt = np.float32 if cand.dtype == torch.float32 else np.float64
-        C = np.ascontiguousarray(cand.detach().numpy(), dtype=np.float64)
+    def sample_batch(self, targets: torch.Tensor, refine: bool = False):
+        """:meth:`lean.Plan.sample_batch` with the collision check: the proposal
+        (:meth:`lean.Plan.propose_batch`), then :meth:`answer`."""
+        npdt = np.float32 if targets.dtype == torch.float32 else np.float64
+        C = np.ascontiguousarray(self.plan.propose_batch(targets).numpy(), dtype=np.float64)
         T = np.ascontiguousarray(targets.detach().numpy(), dtype=np.float64)
         Q, ok = self.answer(C, T, npdt, refine)
         return torch.from_numpy(Q.astype(npdt)), torch.from_numpy(ok)

@@ -14,12 +14,15 @@ describe themselves to the compiled kernels (:meth:`~robkinet.scenarios.Scenario
   from the network's own weights, shared, not copied), the bounded head and the clamp into the
   limits, and what the kernels do below. (Python and torch calls cost ~0.5–2 µs each here, the
   arguments' unboxing ~0.1 µs each: one call is most of what makes batch 1 fast.)
-* **a batch**: validated by that kernel where it plainly passes (:meth:`Plan.plain_poses`),
-  else by the torch path itself (its errors); the batch cut in ``torch.get_num_threads()``
-  parts, each part's features and MLP in torch, then the head and the clamp into the limits
-  (:meth:`Plan.propose_batch`) and everything below (:meth:`Plan.answer_batch`) per target in
-  GIL-free kernels, on a pool thread whose torch operations run on it alone (no OpenMP team
-  whose spinning workers would take the cores the other parts need);
+* **a batch** (:meth:`Plan.sample_batch`): validated by that kernel where it plainly passes
+  (:meth:`Plan.plain_poses`), else by the torch path itself (its errors); then on
+  ``torch.get_num_threads()`` pool threads, each taking the next work as it comes free: a
+  part of the batch to propose (its features and the network's body in torch, then the head
+  and the clamp into the limits, :meth:`Plan.propose_batch`) or a chunk of proposed targets
+  to answer (everything below, :meth:`Plan.answer`, in GIL-free kernels); torch runs a pool
+  thread's operations on it alone (no OpenMP team whose spinning workers would take the cores
+  the other parts need), and a thread whose core is taken a while leaves the rest to the
+  others;
 * in the kernels (:mod:`robkinet.kinematics.kernels`): the exact check of every head in
   float64, the ranking, the refinement (Levenberg–Marquardt from the best head, then the other
   heads best first, then the seeded random restarts) and its re-check.
@@ -39,6 +42,7 @@ it does inside :func:`disabled` (the reference the tests compare against).
 
 from __future__ import annotations
 
+import functools
 import inspect
 import math
 import os
@@ -324,18 +328,22 @@ class Plan:
             calls["restarts"] += int(which[0] >= self.heads or not ok[0])
         return a, Q, ok, which, C, orders
 
-    def answer_batch(self, cand: torch.Tensor, targets: torch.Tensor, refine: bool = False
+    def sample_batch(self, targets: torch.Tensor, refine: bool = False
                      ) -> tuple[torch.Tensor, torch.Tensor]:
-        """``sample(targets, refine=refine)`` for a validated CPU batch from every head's
-        answers ``cand (n, heads, out_dim)`` (:meth:`propose_batch`, in the targets'
-        dtype): the ranking, the refinement, the other heads and the restarts of every target
-        in the kernels (:func:`~robkinet.kinematics.kernels.answer_batch`), split over
-        ``torch.get_num_threads()`` threads for large batches. Same answers as the ordinary
-        path to rounding; ``(configs (n, out_dim), ok (n,))``."""
-        npdt = np.float32 if cand.dtype == torch.float32 else np.float64
-        C = np.ascontiguousarray(cand.detach().numpy(), dtype=np.float64)
+        """``sample(targets, refine=refine)`` for a validated CPU batch ``targets (n, 4, 4)``:
+        :meth:`propose_batch`'s proposal and :meth:`answer`'s answers in one pass over the
+        batch (:func:`_in_parts`: on ``torch.get_num_threads()`` threads for a large batch, each
+        taking the next part to propose or the next proposed targets to answer as it comes
+        free). Same answers as the ordinary path to rounding, the same bits on any thread count;
+        ``(configs (n, out_dim), ok (n,))``."""
+        npdt = np.float32 if targets.dtype == torch.float32 else np.float64
+        n = len(targets)
+        C = np.empty((n, self.heads, self.out_dim))
         T = np.ascontiguousarray(targets.detach().numpy(), dtype=np.float64)
-        Q, ok, _ = self.answer(C, T, npdt, refine)
+        out = self._outputs(C)
+        _in_parts(n, functools.partial(self._propose_part, targets, npdt, C),
+                  self._answerer(C, T, npdt, refine, *out))
+        Q, ok, which = self._counted(refine, *out[:3])
         return torch.from_numpy(Q.astype(npdt)), torch.from_numpy(ok)
 
     def plain_poses(self, targets) -> np.ndarray | None:
@@ -371,7 +379,7 @@ class Plan:
         bits of the whole batch's, so any thread count gives the same answers)."""
         npdt = np.float32 if targets.dtype == torch.float32 else np.float64
         C = np.empty((len(targets), self.heads, self.out_dim))
-        _in_parts(len(C), self._propose_part, targets, npdt, C)
+        _in_parts(len(C), functools.partial(self._propose_part, targets, npdt, C))
         return torch.from_numpy(C.astype(npdt, copy=False))
 
     def _propose_part(self, targets, npdt, C, first: int, last: int) -> None:
@@ -396,6 +404,14 @@ class Plan:
         ``span (n, 2)`` ``[begin, end)`` (default: all of them). ``orders (n, heads)`` int64:
         the targets' heads in rank order, read for a resumed target where an earlier call wrote
         them, else written (start it at -1; see :func:`~robkinet.kinematics.kernels.answer_batch`)."""
+        out = self._outputs(C, span, orders)
+        _in_parts(C.shape[0], answer=self._answerer(C, T, npdt, refine, *out))
+        return self._counted(refine, *out[:3])
+
+    def _outputs(self, C: np.ndarray, span: np.ndarray | None = None,
+                 orders: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
+        """:func:`~robkinet.kinematics.kernels.answer_batch`'s outputs for the candidates ``C
+        (n, heads, out_dim)``: ``(Q, ok, which, orders, span)`` (see :meth:`answer`)."""
         n = C.shape[0]
         Q = np.empty((n, self.out_dim))
         ok = np.empty(n, dtype=np.bool_)
@@ -405,11 +421,19 @@ class Plan:
         if span is None:
             span = np.empty((n, 2), dtype=np.int64)
             span[:, 0], span[:, 1] = 0, self.candidates
-        refine = bool(refine)
-        _in_parts(n, self.k.answer_batch, C, T, self.starts(npdt),
-                  rest=(span, refine, npdt is np.float32, *self._answer_args[npdt], Q, ok, which,
-                        orders),
-                  balance=True)
+        return Q, ok, which, orders, span
+
+    def _answerer(self, C, T, npdt, refine, Q, ok, which, orders, span):
+        """``answer(first, last)``: :func:`~robkinet.kinematics.kernels.answer_batch` of the
+        targets ``[first, last)`` into the outputs."""
+        args = (C, T, self.starts(npdt))
+        rest = (span, bool(refine), npdt is np.float32, *self._answer_args[npdt], Q, ok, which,
+                orders)
+        return lambda first, last: self.k.answer_batch(*args, first, last, *rest)
+
+    def _counted(self, refine, Q, ok, which) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(Q, ok, which)``, counted in :data:`calls`."""
+        n = len(ok)
         calls["lean"] += n
         if refine:
             calls["restarts"] += (int(which[0] >= self.heads or not ok[0]) if n == 1 else
@@ -440,44 +464,33 @@ class Plan:
 
 _NO_DH = np.zeros((4, 6))
 _NO_MOUNT = np.eye(4)
-#: a batch is split over threads only in parts of at least this many targets (below it a
-#: thread's start costs more than it saves)
+#: a batch is split over threads only where each thread gets at least this many targets (below
+#: it a thread's start costs more than it saves)
 MIN_PER_THREAD = 32
-#: the smallest chunk a thread takes when a batch's parts are balanced (:func:`_chunks`)
+#: the smallest chunk of answers a thread takes (:class:`_Schedule`)
 MIN_CHUNK = 8
 _workers = None
 
 
-def _in_parts(n: int, kernel, *args, rest=(), balance: bool = False) -> None:
-    """``kernel(*args, first, last, *rest)`` over ``[0, n)``: one call, or for a large batch
-    disjoint ranges on ``torch.get_num_threads()`` of :func:`_pool`'s threads (the kernels
-    release the GIL; torch runs each part's operations on the thread alone).
-
-    The ranges are the thread count's equal parts, or with ``balance`` (work that differs
-    from target to target: the refinement, the restarts) shrinking chunks that each thread
-    takes in turn as it comes free (:func:`_chunks`), so that no thread is left with the few
-    costly targets at the end. Each target's answer is computed alone, so the ranges do not
-    change it."""
+def _in_parts(n: int, propose=None, answer=None) -> None:
+    """``propose(first, last)`` then ``answer(first, last)`` over ``[0, n)``: in the calling
+    thread for a small batch, else on ``torch.get_num_threads()`` of :func:`_pool`'s threads
+    (the kernels release the GIL; torch runs each part's operations on the thread alone), all
+    taking work from one :class:`_Schedule` as they come free: the proposal in one part per
+    thread first, then the proposed targets' answers in shrinking chunks (work that differs
+    from target to target: the refinement, the restarts).
+    A thread whose core is taken for a while leaves the rest of the work to the others instead
+    of holding up the batch. Each target is proposed in a part of at least ``MIN_PER_THREAD``
+    rows and answered alone, so the parts do not change its bits."""
     threads = torch.get_num_threads()
-    parts = _split(n, threads) if n >= 2 * MIN_PER_THREAD else [(0, n)]
-    if len(parts) == 1:
-        kernel(*args, 0, n, *rest)
+    k = min(threads, n // MIN_PER_THREAD)
+    if k < 2:
+        for stage in (propose, answer):
+            if stage is not None:
+                stage(0, n)
         return
-    if balance:
-        take = _chunks(n, len(parts)).__next__
-        lock = threading.Lock()
-
-        def drain():
-            while True:
-                with lock:
-                    part = take()
-                if part is None:
-                    return
-                kernel(*args, *part, *rest)
-
-        jobs = [_pool().submit(_on_one_thread, drain) for _ in parts]
-    else:
-        jobs = [_pool().submit(_on_one_thread, kernel, *args, a, b, *rest) for a, b in parts]
+    schedule = _Schedule(n, k, propose, answer)
+    jobs = [_pool().submit(_on_one_thread, schedule.drain) for _ in range(k)]
     for f in jobs:
         f.result()
     if _reset[0]:  # a worker's first torch.set_num_threads(1) also set torch's default: undone
@@ -485,17 +498,66 @@ def _in_parts(n: int, kernel, *args, rest=(), balance: bool = False) -> None:
         torch.set_num_threads(threads)
 
 
-def _chunks(n: int, threads: int):
-    """``[first, last)`` ranges covering ``[0, n)`` in order, each a ``1 / (2 threads)`` share
-    of what is left (at least :data:`MIN_CHUNK` targets), then ``None`` for ever: guided
-    scheduling."""
-    first = 0
-    while first < n:
-        last = min(n, first + max(MIN_CHUNK, -(-(n - first) // (2 * threads))))
-        yield first, last
-        first = last
-    while True:
-        yield None
+class _Schedule:
+    """The work of one batch on ``threads`` threads (:func:`_in_parts`), handed out in this
+    order: the proposal's parts (``threads`` equal ones: smaller parts would cost more, as MKL
+    packs the weights at every call; 1,000 Kinova targets' bodies took 4.97 ms in parts of
+    250, 5.48 in parts of 125), then the proposed parts' answers in the order the parts were
+    proposed, in guided chunks: a ``1 / (2 threads)`` share of the targets not yet taken, at
+    least :data:`MIN_CHUNK` (a remainder under it joins the chunk before). A thread with
+    nothing to take waits while another thread's proposal is under way; after a failure no
+    more work is handed out."""
+
+    def __init__(self, n: int, threads: int, propose, answer):
+        self.propose, self.answer = propose, answer
+        if propose is None:  # everything is ready to be answered
+            self.parts, self.ready = [], [(0, n)]
+        else:
+            edges = [round(i * n / threads) for i in range(threads + 1)]
+            self.parts, self.ready = list(zip(edges[:-1], edges[1:], strict=True))[::-1], []
+        self.unanswered = n if answer is not None else 0  # not yet taken to be answered
+        self.threads, self.busy, self.failed = threads, 0, False
+        self.cond = threading.Condition()
+
+    def take(self):
+        """The next work, ``(stage, first, last)``, or ``None`` when there is none left."""
+        with self.cond:
+            while not self.failed:
+                if self.parts:
+                    self.busy += 1
+                    return (self.propose, *self.parts.pop())
+                if self.ready and self.answer is not None:
+                    first, end = self.ready[0]
+                    size = max(MIN_CHUNK, -(-self.unanswered // (2 * self.threads)))
+                    last = end if end - first - size < MIN_CHUNK else first + size
+                    self.unanswered -= last - first
+                    if last == end:
+                        self.ready.pop(0)
+                    else:
+                        self.ready[0] = (last, end)
+                    return (self.answer, first, last)
+                if not self.busy:
+                    return None
+                self.cond.wait()
+            return None
+
+    def drain(self) -> None:
+        """Run work until none is left (on a pool thread)."""
+        while (work := self.take()) is not None:
+            stage, first, last = work
+            done = False
+            try:
+                stage(first, last)
+                done = True
+            finally:
+                if stage is self.propose or not done:  # (a waiting thread has work or none)
+                    with self.cond:
+                        self.failed = self.failed or not done
+                        if stage is self.propose:
+                            self.busy -= 1
+                            if done:
+                                self.ready.append((first, last))
+                        self.cond.notify_all()
 
 
 _worker = threading.local()
@@ -513,15 +575,8 @@ def _on_one_thread(kernel, *args):
     return kernel(*args)
 
 
-def _split(n: int, threads: int) -> list[tuple[int, int]]:
-    """``[first, last)`` ranges of ``n`` targets, one per thread used."""
-    k = max(1, min(threads, n // MIN_PER_THREAD))
-    edges = [round(i * n / k) for i in range(k + 1)]
-    return list(zip(edges[:-1], edges[1:], strict=True))
-
-
 def _pool():
-    """The threads :meth:`Plan.answer_batch` runs parts of a batch on (made once)."""
+    """The threads :func:`_in_parts` runs a batch's parts on (made once)."""
     global _workers
     with _lock:
         if _workers is None:

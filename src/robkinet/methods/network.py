@@ -72,7 +72,7 @@ class NetworkSampler(Sampler):
         if not targets.is_cpu or len(targets) == 0:
             return None
         with torch.no_grad():
-            return route.answer_batch(self.propose_many(targets, self.heads), targets, refine)
+            return route.sample_batch(targets, refine)
 
     def _plan(self):
         """This sampler's fast-path plan, or ``None`` where the fast path does not apply (it is
