@@ -617,8 +617,8 @@ def test_a_batch_is_proposed_in_equal_parts_then_answered_in_shrinking_chunks_on
 def test_a_batch_on_threads_answers_a_stalled_threads_share_elsewhere_and_stops_on_a_failure():
     """lean._in_parts on 2 pool threads: while one thread's proposal is held up, the other
     answers every target of its own part, then the held part's once it is proposed; every
-    target is answered once, after its proposal. A proposal that raises raises from
-    _in_parts, and its part is never answered."""
+    target is answered once, after its proposal (also where one function is both stages). A
+    proposal that raises raises from _in_parts, and its part is never answered."""
     import threading
     import time
 
@@ -646,6 +646,14 @@ def test_a_batch_on_threads_answers_a_stalled_threads_share_elsewhere_and_stops_
         lean._in_parts(n, propose, answer)
         assert time.perf_counter() - start < 10
         assert held.is_set() and sorted(answered) == list(range(n))
+        seen = []
+
+        def both(a, b):  # one function as both stages
+            with lock:
+                seen.extend(range(a, b))
+
+        lean._in_parts(n, both, both)
+        assert sorted(seen) == sorted(list(range(n)) * 2)
 
         def broken(a, b):
             if a == 0:

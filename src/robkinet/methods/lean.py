@@ -520,12 +520,12 @@ class _Schedule:
         self.cond = threading.Condition()
 
     def take(self):
-        """The next work, ``(stage, first, last)``, or ``None`` when there is none left."""
+        """The next work, ``(proposal?, first, last)``, or ``None`` when there is none left."""
         with self.cond:
             while not self.failed:
                 if self.parts:
                     self.busy += 1
-                    return (self.propose, *self.parts.pop())
+                    return (True, *self.parts.pop())
                 if self.ready and self.answer is not None:
                     first, end = self.ready[0]
                     size = max(MIN_CHUNK, -(-self.unanswered // (2 * self.threads)))
@@ -535,7 +535,7 @@ class _Schedule:
                         self.ready.pop(0)
                     else:
                         self.ready[0] = (last, end)
-                    return (self.answer, first, last)
+                    return (False, first, last)
                 if not self.busy:
                     return None
                 self.cond.wait()
@@ -544,16 +544,16 @@ class _Schedule:
     def drain(self) -> None:
         """Run work until none is left (on a pool thread)."""
         while (work := self.take()) is not None:
-            stage, first, last = work
+            proposal, first, last = work
             done = False
             try:
-                stage(first, last)
+                (self.propose if proposal else self.answer)(first, last)
                 done = True
             finally:
-                if stage is self.propose or not done:  # (a waiting thread has work or none)
+                if proposal or not done:  # (a waiting thread has work now, or none)
                     with self.cond:
                         self.failed = self.failed or not done
-                        if stage is self.propose:
+                        if proposal:
                             self.busy -= 1
                             if done:
                                 self.ready.append((first, last))
