@@ -22,10 +22,15 @@ for the float32 pytorch-kinematics chain) or the script stops.
 Timing: the targets are cut into batches of each ``--batches`` size; at least 1 s of untimed
 calls, then timed passes over all targets: at least 3, and more until they took 1 s (the same
 rule for every solver: a fast solver's 3 passes would be a few tens of milliseconds, at the
-mercy of a moment's slowdown of this VM, against a slow one's second). us/target = pass time /
+mercy of a moment's slowdown of this VM, against a slow one's second). robkinet's rows and
+ik_LM's are timed in turns, 0.1 s of passes each, so that their passes spread over the same
+seconds (this VM's speed drifts up to 2x within seconds); the slower anchors (ik_NR, CLIK,
+PseudoInverseIK) one row after another. us/target = pass time /
 targets (min and median of the passes); success = share of answers that pass, over the passes;
 solutions/s = success x targets / median pass time; "x ik_LM" = solutions/s over ik_LM's in the
-same block.
+same block. With T >= 2 threads, ik_LM is also timed on T worker processes at once (each one
+call per target over its share of the targets): "x ik_LM" at T threads compares with that
+measured rate, "x bound" with T x its one-process rate (perfect scaling, which it never gets).
 
 Recipe (the extra installs roboticstoolbox-python, pin, pytorch-kinematics, example-robot-data):
 
@@ -94,10 +99,17 @@ PK = {"num_retries": 10, "max_iterations": 50, "pos_tolerance": 1e-3, "rot_toler
 #: timed passes per row: at least REPEATS, and more until they took at least TIMED_S seconds
 REPEATS = 3
 TIMED_S = 1.0
+#: ik_LM's row names: one process (every block), and one process per thread (blocks of >= 2)
+LM_ROW = "rtb ik_LM (C++)"
+LM_PROCESSES_ROW = "rtb ik_LM (C++), a process per thread"
 #: one-target solvers timed on one thread only (their rows at more threads would repeat it)
 SERIAL_ONLY = ("rtb ik_NR (C++)", "pinocchio CLIK")
+#: the rows timed in turns, pass by pass (:func:`measure`); the others one after another
+IN_TURNS = ("robkinet raw", "robkinet refined", LM_ROW, LM_PROCESSES_ROW)
 #: seconds of untimed calls before each row's timed passes
 WARM_UP_S = 1.0
+#: seconds of one solver's passes before the next solver's turn (rows timed in turns)
+SLICE_S = 0.1
 FK_TOL = {"float64": 1e-9, "float32": 1e-5}
 
 #: targets (b, 4, 4) float64, threads -> q (b, dof) in robkinet's order
@@ -259,9 +271,57 @@ def pk_fk(chain):
 def per_target(fn: Callable[[np.ndarray], np.ndarray]) -> Solve:
     """A batch solver from a one-target one: one call per target, on one thread whatever
     ``threads`` says (roboticstoolbox's C++ solvers hold the GIL: on two Python threads they
-    ran slower than on one; the tables credit them with perfect scaling instead, see
-    :func:`table`)."""
+    ran slower than on one; ik_LM also runs on a process per thread, :class:`OnProcesses`)."""
     return lambda T, threads: torch.from_numpy(np.stack([fn(t) for t in T.numpy()]))
+
+
+class OnProcesses:
+    """``ik_LM`` on as many worker processes as the block has threads, at once: each worker
+    (spawned, its own roboticstoolbox ETS from the URDF) solves its contiguous share of the
+    targets one call per target, as a user with T cores would run a solver that holds the GIL.
+    Called once on all targets (``whole``): a per-target solver has no batch, and one call per
+    batch would time the pipes instead. Each worker has its own pipe, so the shares always run
+    side by side (a ``multiprocessing.Pool`` handed both shares to one worker in the first
+    passes of a scratch run); between calls the workers wait on it, taking no core."""
+
+    whole = True
+
+    def __init__(self, path: Path, end_link: str):
+        self.path, self.end_link, self.workers = str(path), end_link, []
+
+    def __call__(self, T: torch.Tensor, threads: int) -> torch.Tensor:
+        import multiprocessing
+
+        if len(self.workers) != threads:
+            self.close()
+            ctx = multiprocessing.get_context("spawn")
+            for _ in range(threads):
+                here, there = ctx.Pipe()
+                worker = ctx.Process(target=_lm_worker, args=(there, self.path, self.end_link),
+                                     daemon=True)
+                worker.start()
+                self.workers.append((worker, here))
+        parts = np.array_split(T.numpy(), threads)
+        for (_, pipe), part in zip(self.workers, parts, strict=True):
+            pipe.send(part)
+        return torch.from_numpy(np.concatenate([pipe.recv() for _, pipe in self.workers]))
+
+    def close(self) -> None:
+        for worker, pipe in self.workers:
+            pipe.send(None)
+            worker.join(timeout=10)
+        self.workers.clear()
+
+
+def _lm_worker(pipe, path: str, end_link: str) -> None:
+    """An :class:`OnProcesses` worker: one thread, its own ETS; solves each share it is sent
+    until it is sent ``None``."""
+    torch.set_num_threads(1)
+    ets = rtb_ets(Path(path), end_link)
+    while (T := pipe.recv()) is not None:
+        pipe.send(np.stack([ets.ik_LM(t, **LM).q for t in T]))
+    pipe.close()
+    os._exit(0)  # (roboticstoolbox's teardown report of leaked nanobind instances: skipped)
 
 
 def clik(arm: PinArm, rng: np.random.Generator, iterations: int, starts: int, eps: float,
@@ -330,7 +390,8 @@ def solvers(scn, sampler, arm: Arm, seed: int) -> tuple[dict[str, Solve], dict[s
     if sampler is not None:
         out["robkinet raw"] = lambda T, threads: sampler.sample(T)[0]  # torch's threads
         out["robkinet refined"] = lambda T, threads: sampler.sample(T, refine=True)[0]
-    out["rtb ik_LM (C++)"] = per_target(lambda t: ets.ik_LM(t, **LM).q)
+    out[LM_ROW] = per_target(lambda t: ets.ik_LM(t, **LM).q)
+    out[LM_PROCESSES_ROW] = OnProcesses(path, arm.end_link)
     out["rtb ik_NR (C++)"] = per_target(lambda t: ets.ik_NR(t, **NR).q)
     out["pinocchio CLIK"] = per_target(clik(pa, np.random.default_rng(seed), **CLIK))
     out["pytorch-kinematics PseudoInverseIK"] = pk_solver(chain)
@@ -340,33 +401,59 @@ def solvers(scn, sampler, arm: Arm, seed: int) -> tuple[dict[str, Solve], dict[s
 # -- measuring ------------------------------------------------------------------------------
 
 
-def measure(name: str, solve: Solve, scn, T: torch.Tensor, batch: int, threads: int) -> Row:
-    chunks = T.split(batch)
-    # warm-up: at least WARM_UP_S of calls (at least one), so that every row starts as a loop
-    # of calls runs: kernels loaded, this VM's cores out of idle (a core that idled for 0.5 s ran
-    # a 1,000-target call 1.5x slower for the next ~0.1 s; after a second of one-thread calls,
-    # the first ~0.45 s of two-thread calls ran 1.25x slower: the second core idles through
-    # every one-thread row), and libgomp's workers done spinning after the last row's torch
-    # check (~10 ms, taking a core; benchmarks/thread_scaling.py --between measures what they
-    # cost)
+def measure(group: dict[str, Solve], scn, T: torch.Tensor, batch: int, threads: int
+            ) -> list[Row]:
+    """The rows of ``group``'s solvers, timed in turns: a slice of passes (at least one, and
+    more until :data:`SLICE_S`) of each solver in turn, until each has at least
+    :data:`REPEATS` passes that took at least :data:`TIMED_S` in all. This VM's speed drifts
+    up to 2x within seconds (the same 500 ik_LM targets took 45 ms in one process's loop and
+    83 ms in the next one's, scratch), so rows timed one after the other would compare moments
+    as much as solvers; in turns, each row's passes spread over the same seconds."""
+    plan = {name: (solve, (T,) if getattr(solve, "whole", False) else T.split(batch))
+            for name, solve in group.items()}
+
+    def one_pass(solve, chunks):
+        return torch.cat([solve(c, threads) for c in chunks])
+
+    # warm-up: at least WARM_UP_S of calls in turns (at least one of each), so that every row
+    # starts as a loop of calls runs: kernels loaded, this VM's cores out of idle (a core that
+    # idled for 0.5 s ran a 1,000-target call 1.5x slower for the next ~0.1 s; after a second
+    # of one-thread calls, the first ~0.45 s of two-thread calls ran 1.25x slower), and
+    # libgomp's workers done spinning after the last row's torch check (~10 ms, taking a core;
+    # benchmarks/thread_scaling.py --between measures what they cost)
     end, i = time.perf_counter() + WARM_UP_S, 0
     while True:
-        solve(chunks[i % len(chunks)], threads)
+        for solve, chunks in plan.values():
+            solve(chunks[i % len(chunks)], threads)
         i += 1
         if time.perf_counter() >= end:
             break
-    times, answers = [], []
-    while len(times) < REPEATS or sum(times) < TIMED_S:
-        t0 = time.perf_counter()
-        answers.append(torch.cat([solve(c, threads) for c in chunks]))
-        times.append(time.perf_counter() - t0)
-    # checked after the passes, which it would slow down in the same way
-    ok = [scn.check(equivalent_inside(scn, q.double()), T.double()).ok for q in answers]
-    n = len(T)
-    success = float(torch.cat(ok).double().mean())
-    median = statistics.median(times)
-    return Row(threads, batch, name, success, 1e6 * min(times) / n, 1e6 * median / n,
-               success * n / median)
+    times = {name: [] for name in plan}
+    answers = {name: [] for name in plan}
+
+    def done(name):
+        return len(times[name]) >= REPEATS and sum(times[name]) >= TIMED_S
+
+    while not all(done(name) for name in plan):
+        for name, (solve, chunks) in plan.items():
+            if done(name):
+                continue
+            slice_end = time.perf_counter() + SLICE_S
+            while True:
+                t0 = time.perf_counter()
+                answers[name].append(one_pass(solve, chunks))
+                times[name].append(time.perf_counter() - t0)
+                if time.perf_counter() >= slice_end or done(name):
+                    break
+    rows, n = [], len(T)
+    for name in plan:
+        # checked after the passes, which it would slow down in the same way
+        ok = [scn.check(equivalent_inside(scn, q.double()), T.double()).ok for q in answers[name]]
+        success = float(torch.cat(ok).double().mean())
+        median = statistics.median(times[name])
+        rows.append(Row(threads, batch, name, success, 1e6 * min(times[name]) / n,
+                        1e6 * median / n, success * n / median))
+    return rows
 
 
 @functools.cache
@@ -423,15 +510,23 @@ def run(scn, table: dict[str, Solve], T, batches, threads_list, seed: int) -> li
     for threads in threads_list:
         torch.set_num_threads(threads)
         for batch in batches:
-            for name, solve in table.items():
-                if threads > 1 and name in SERIAL_ONLY:
-                    continue  # runs on one thread anyway (ik_LM stays: the ratios' reference)
+            here = {name: solve for name, solve in table.items()
+                    if not ((threads > 1 and name in SERIAL_ONLY)
+                            or (threads == 1 and name == LM_PROCESSES_ROW))}
+            # (a one-target solver in SERIAL_ONLY runs on one thread anyway; ik_LM stays: the
+            # bound's reference)
+            groups = [{k: v for k, v in here.items() if k in IN_TURNS}]
+            groups += [{k: v} for k, v in here.items() if k not in IN_TURNS]
+            for group in groups:
+                if not group:
+                    continue
                 torch.manual_seed(seed)  # PseudoInverseIK's random starts
-                rows.append(measure(name, solve, scn, T, batch, threads))
-                r = rows[-1]
-                print(f"  [{threads} thr, batch {batch}] {name}: {100 * r.success:.1f} %, "
-                      f"{r.us_median:.1f} us/target", file=sys.stderr, flush=True)
-    return rows
+                for r in measure(group, scn, T, batch, threads):
+                    rows.append(r)
+                    print(f"  [{threads} thr, batch {batch}] {r.solver}: {100 * r.success:.1f} %, "
+                          f"{r.us_median:.1f} us/target", file=sys.stderr, flush=True)
+    order = {name: k for k, name in enumerate(table)}
+    return sorted(rows, key=lambda r: (r.threads, r.batch, order[r.solver]))
 
 
 # -- report ---------------------------------------------------------------------------------
@@ -445,8 +540,8 @@ def cores_line(before, after) -> str:
             "against one alone, 3 s before and after the rows): the slower of the two took "
             f">= 1.5x the lone loop in {100 * before[2]:.1f} % of {before[0]} pairs before and "
             f"{100 * after[2]:.1f} % of {after[0]} after (median ratio {before[1]:.2f} / "
-            f"{after[1]:.2f}); a 2-thread row is slowed when it happens, ik_LM's credited "
-            "scaling never is")
+            f"{after[1]:.2f}); a 2-thread row is slowed when it happens, ik_LM's row on a "
+            "process per thread too, its credited perfect scaling never")
 
 
 def header(args, arm: Arm, scn, fk_err: dict[str, float], n: int, cores: str) -> list[str]:
@@ -472,17 +567,20 @@ def header(args, arm: Arm, scn, fk_err: dict[str, float], n: int, cores: str) ->
         f"- pytorch-kinematics PseudoInverseIK: float32 chain, batched, retries "
         f"{PK['num_retries']}, <= {PK['max_iterations']} iterations, its tolerances 1 mm / 1 deg",
         f"- timing: >= {REPEATS} passes over all targets, and more until they took >= {TIMED_S} s, "
-        f"after >= {WARM_UP_S} s of untimed calls "
+        f"after >= {WARM_UP_S} s of untimed calls; the rows {', '.join(IN_TURNS)} in turns "
+        f"({SLICE_S} s of passes each, so that their passes spread over the same seconds: this "
+        "VM's speed drifts up to 2x within seconds), the others one after another "
         "(the cores out of idle, libgomp's workers done spinning after the last row's torch "
         "check), answers checked after the passes; us/target min / "
         "median of the passes; success over the passes; solutions/s = success x targets / median "
-        "pass; x ik_LM = solutions/s over ik_LM's in the same block; with 2 threads robkinet "
-        "uses torch's and its kernels' threads, the one-target solvers (ik_LM, ik_NR, CLIK) run on one "
-        "(they hold the GIL: two Python threads ran slower than one), and x ik_LM at T threads "
-        "compares with T x ik_LM's solutions/s on one thread in the same block, timed seconds "
-        "after robkinet's rows (perfect scaling on T processes, an upper bound not measured; "
-        "this VM's speed drifts from minute to minute, so a block's rows are compared with "
-        "each other, not with another block's)",
+        "pass; x ik_LM = solutions/s over ik_LM's in the same block; with T >= 2 threads robkinet "
+        "uses torch's and its kernels' threads, the one-target solvers (ik_LM, ik_NR, CLIK) hold "
+        "the GIL (two Python threads ran slower than one) and run on one, and ik_LM runs a "
+        "second time on T worker processes at once, each one call per target over its share "
+        "(one call of the row over all targets, whatever the batch): x ik_LM at T threads "
+        "compares with that measured rate, x bound with T x ik_LM's rate on one process in "
+        "the same block (perfect scaling, an upper bound; this VM's speed drifts from minute "
+        "to minute, so a block's rows are compared with each other, not with another block's)",
         cores,
         f"- versions: {versions}, robkinet {rk.__version__}",
         *([f"- rows left out (--skip): {args.skip}"] if args.skip else []),
@@ -490,23 +588,37 @@ def header(args, arm: Arm, scn, fk_err: dict[str, float], n: int, cores: str) ->
     ]
 
 
+def lm_rates(rows: list[Row]) -> tuple[dict, dict]:
+    """ik_LM's solutions/s by ``(threads, batch)``: ``(measured, bound)``. Measured: at one
+    thread its row, at T >= 2 its row on T processes. Bound: T x its row on one process in the
+    same block, timed seconds from the other rows (perfect scaling)."""
+    bound = {(r.threads, r.batch): r.threads * r.per_second for r in rows if r.solver == LM_ROW}
+    measured = {k: v for k, v in bound.items() if k[0] == 1}
+    measured.update({(r.threads, r.batch): r.per_second for r in rows
+                     if r.solver == LM_PROCESSES_ROW})
+    return measured, bound
+
+
+def ratio(x: float, base: float | None) -> str:
+    return f"{x / base:.3g}" if base else "n/a"
+
+
 def table(rows: list[Row]) -> list[str]:
-    # ik_LM at T threads: T x its rate timed on one thread in the same block, seconds from the
-    # other rows (perfect scaling on T processes; it holds the GIL, so it runs on one)
-    lm = {(r.threads, r.batch): r.threads * r.per_second for r in rows
-          if r.solver.startswith("rtb ik_LM")}
+    measured, bound = lm_rates(rows)
     out = ["| threads | batch | solver | success % | us/target min | us/target median | solutions/s "
-           "| x ik_LM |", "|---:|---:|---|---:|---:|---:|---:|---:|"]
+           "| x ik_LM | x bound |", "|---:|---:|---|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
-        base = lm.get((r.threads, r.batch))
-        ratio = f"{r.per_second / base:.3g}" if base else "n/a"
+        key = (r.threads, r.batch)
         out.append(f"| {r.threads} | {r.batch} | {r.solver} | {100 * r.success:.1f} | {r.us_min:.1f} "
-                   f"| {r.us_median:.1f} | {r.per_second:,.0f} | {ratio} |")
-    ref = [(r.threads, r.batch, r.per_second / lm[r.threads, r.batch]) for r in rows
-           if r.solver == "robkinet refined" and lm.get((r.threads, r.batch))]
+                   f"| {r.us_median:.1f} | {r.per_second:,.0f} | {ratio(r.per_second, measured.get(key))} "
+                   f"| {ratio(r.per_second, bound.get(key))} |")
+    ref = [(r.threads, r.batch, ratio(r.per_second, measured.get((r.threads, r.batch))),
+            ratio(r.per_second, bound.get((r.threads, r.batch))))
+           for r in rows if r.solver == "robkinet refined"]
     if ref:
-        out += ["", "robkinet refined / ik_LM solutions/s: "
-                + "; ".join(f"{t} thr batch {b}: {x:.3g}x" for t, b, x in ref)]
+        out += ["", "robkinet refined / ik_LM solutions/s (measured; bound where T >= 2): "
+                + "; ".join(f"{t} thr batch {b}: {x}x" + (f" ({y}x)" if t > 1 else "")
+                            for t, b, x, y in ref)]
     return out
 
 
@@ -525,7 +637,12 @@ def bench(arm: Arm, args) -> tuple[str, list[Row], object]:
     skip = [w.strip() for w in args.skip.split(",") if w.strip()]
     table_ = {k: v for k, v in table_.items() if not any(w in k for w in skip)}
     before = two_cores() if max(args.threads) > 1 else None
-    rows = run(scn, table_, T, batches, args.threads, args.seed)
+    try:
+        rows = run(scn, table_, T, batches, args.threads, args.seed)
+    finally:
+        for solve in table_.values():
+            if isinstance(solve, OnProcesses):
+                solve.close()
     cores = cores_line(before, two_cores() if before is not None else None)
     return "\n".join(header(args, arm, scn, fk_err, len(T), cores) + table(rows)) + "\n", rows, scn
 
@@ -533,7 +650,7 @@ def bench(arm: Arm, args) -> tuple[str, list[Row], object]:
 def suite_table(results: dict[str, tuple[list[Row], object]]) -> list[str]:
     """One line per arm: DOF, its shipped sampler's training seconds (metrics.json), robkinet's
     raw and refined success, and refined µs/target and × ik_LM at every (threads, batch) (at T
-    threads against T × ik_LM's rate on one thread in the same block, as :func:`table`)."""
+    threads against ik_LM on T processes, then in brackets against the bound, as :func:`table`)."""
     from robkinet.pretrained import pretrained_dir
 
     keys = sorted({(r.threads, r.batch) for rows, _ in results.values() for r in rows})
@@ -542,14 +659,20 @@ def suite_table(results: dict[str, tuple[list[Row], object]]) -> list[str]:
     out = [head, "|" + "---|" * (5 + len(keys))]
     for name, (rows, scn) in results.items():
         by = {(r.threads, r.batch, r.solver): r for r in rows}
+        measured, bound = lm_rates(rows)
         summary = json.loads((pretrained_dir(name) / "metrics.json").read_text())["summary"]
         raw = [r.success for r in rows if r.solver == "robkinet raw"]
         ref = [r.success for r in rows if r.solver == "robkinet refined"]
         cells = []
         for t, b in keys:
-            mine, lm = by.get((t, b, "robkinet refined")), by.get((t, b, "rtb ik_LM (C++)"))
-            cells.append(f"{mine.us_median:.0f}, {mine.per_second / (t * lm.per_second):.2f}×"
-                         if mine and lm and lm.per_second else "n/a")  # as table() compares
+            mine = by.get((t, b, "robkinet refined"))
+            if mine is None or not measured.get((t, b)):
+                cells.append("n/a")
+                continue
+            cell = f"{mine.us_median:.0f}, {mine.per_second / measured[t, b]:.2f}×"
+            if t > 1 and bound.get((t, b)):
+                cell += f" ({mine.per_second / bound[t, b]:.2f}×)"
+            cells.append(cell)
         out.append(f"| {name} | {scn.robot.dof} | {summary['train_seconds']:.0f} | "
                    f"{100 * min(raw):.1f} | {100 * min(ref):.2f} | " + " | ".join(cells) + " |")
     return out
@@ -562,7 +685,8 @@ def main() -> None:
     ap.add_argument("--targets", type=int, default=1000)
     ap.add_argument("--batches", type=ints, default=[1, 10, 100, 1000], help="e.g. 1,10,100,1000")
     ap.add_argument("--threads", type=ints, default=[1, 2],
-                    help="threads, e.g. 1,2: torch's for robkinet, Python threads for the others")
+                    help="threads, e.g. 1,2: torch's and the kernels' for robkinet, worker "
+                    "processes for ik_LM's second row (the other one-target solvers: one)")
     ap.add_argument("--skip", default="", help="comma-separated solver rows to leave out, by a "
                     "word of their name (e.g. PseudoInverseIK,CLIK)")
     ap.add_argument("--seed", type=int, default=HELD_OUT_SEED, help="targets and CLIK starts")
