@@ -30,7 +30,8 @@ targets (min and median of the passes); success = share of answers that pass, ov
 solutions/s = success x targets / median pass time; "x ik_LM" = solutions/s over ik_LM's in the
 same block. With T >= 2 threads, ik_LM is also timed on T worker processes at once (each one
 call per target over its share of the targets): "x ik_LM" at T threads compares with that
-measured rate, "x bound" with T x its one-process rate (perfect scaling, which it never gets).
+measured rate, "x bound" with T x its one-process rate (perfect scaling, which it seldom got
+on this VM: 1.09-1.99x in the last suite run).
 
 Recipe (the extra installs roboticstoolbox-python, pin, pytorch-kinematics, example-robot-data):
 
