@@ -413,9 +413,6 @@ def measure(group: dict[str, Solve], scn, T: torch.Tensor, batch: int, threads: 
     plan = {name: (solve, (T,) if getattr(solve, "whole", False) else T.split(batch))
             for name, solve in group.items()}
 
-    def one_pass(solve, chunks):
-        return torch.cat([solve(c, threads) for c in chunks])
-
     # warm-up: at least WARM_UP_S of calls in turns (at least one of each), so that every row
     # starts as a loop of calls runs: kernels loaded, this VM's cores out of idle (a core that
     # idled for 0.5 s ran a 1,000-target call 1.5x slower for the next ~0.1 s; after a second
@@ -442,7 +439,7 @@ def measure(group: dict[str, Solve], scn, T: torch.Tensor, batch: int, threads: 
             slice_end = time.perf_counter() + SLICE_S
             while True:
                 t0 = time.perf_counter()
-                answers[name].append(one_pass(solve, chunks))
+                answers[name].append(torch.cat([solve(c, threads) for c in chunks]))
                 times[name].append(time.perf_counter() - t0)
                 if time.perf_counter() >= slice_end or done(name):
                     break

@@ -109,7 +109,7 @@ class CollisionRoute:
     def sample_batch(self, targets: torch.Tensor, refine: bool = False):
         """:meth:`lean.Plan.sample_batch` with the collision check: the proposal
         (:meth:`lean.Plan.propose_batch`), then :meth:`answer`."""
-        npdt = np.float32 if targets.dtype == torch.float32 else np.float64
+        npdt = lean.answers_dtype(targets)
         C = np.ascontiguousarray(self.plan.propose_batch(targets).numpy(), dtype=np.float64)
         T = np.ascontiguousarray(targets.detach().numpy(), dtype=np.float64)
         Q, ok = self.answer(C, T, npdt, refine)

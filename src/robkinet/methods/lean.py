@@ -336,14 +336,11 @@ class Plan:
         taking the next part to propose or the next proposed targets to answer as it comes
         free). Same answers as the ordinary path to rounding, the same bits on any thread count;
         ``(configs (n, out_dim), ok (n,))``."""
-        npdt = np.float32 if targets.dtype == torch.float32 else np.float64
-        n = len(targets)
-        C = np.empty((n, self.heads, self.out_dim))
+        npdt = answers_dtype(targets)
+        C = np.empty((len(targets), self.heads, self.out_dim))
         T = np.ascontiguousarray(targets.detach().numpy(), dtype=np.float64)
-        out = self._outputs(C)
-        _in_parts(n, functools.partial(self._propose_part, targets, npdt, C),
-                  self._answerer(C, T, npdt, refine, *out))
-        Q, ok, which = self._counted(refine, *out[:3])
+        Q, ok, _ = self.answer(C, T, npdt, refine,
+                               propose=functools.partial(self._propose_part, targets, npdt, C))
         return torch.from_numpy(Q.astype(npdt)), torch.from_numpy(ok)
 
     def plain_poses(self, targets) -> np.ndarray | None:
@@ -377,7 +374,7 @@ class Plan:
         limits in :func:`~robkinet.kinematics.kernels.heads_batch` (the torch head's values to
         rounding: its float32 ``atan2`` and ``sin`` may be an ulp apart; a part's body gives the
         bits of the whole batch's, so any thread count gives the same answers)."""
-        npdt = np.float32 if targets.dtype == torch.float32 else np.float64
+        npdt = answers_dtype(targets)
         C = np.empty((len(targets), self.heads, self.out_dim))
         _in_parts(len(C), functools.partial(self._propose_part, targets, npdt, C))
         return torch.from_numpy(C.astype(npdt, copy=False))
@@ -395,23 +392,17 @@ class Plan:
         return self.heads + base.RESTART_ROUNDS * base.RESTARTS
 
     def answer(self, C: np.ndarray, T: np.ndarray, npdt, refine: bool,
-               span: np.ndarray | None = None, orders: np.ndarray | None = None
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+               span: np.ndarray | None = None, orders: np.ndarray | None = None,
+               propose=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The kernels' answers ``(Q (n, out_dim) float64, ok (n,), which (n,))`` for every
         head's answers ``C (n, heads, out_dim)`` (float64 values of the answers' dtype
         ``npdt``) and targets ``T (n, 4, 4)`` (float64, C-contiguous): each target's first
         candidate that passes the check (``which``: its index, -1 for none) among those of
         ``span (n, 2)`` ``[begin, end)`` (default: all of them). ``orders (n, heads)`` int64:
         the targets' heads in rank order, read for a resumed target where an earlier call wrote
-        them, else written (start it at -1; see :func:`~robkinet.kinematics.kernels.answer_batch`)."""
-        out = self._outputs(C, span, orders)
-        _in_parts(C.shape[0], answer=self._answerer(C, T, npdt, refine, *out))
-        return self._counted(refine, *out[:3])
-
-    def _outputs(self, C: np.ndarray, span: np.ndarray | None = None,
-                 orders: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
-        """:func:`~robkinet.kinematics.kernels.answer_batch`'s outputs for the candidates ``C
-        (n, heads, out_dim)``: ``(Q, ok, which, orders, span)`` (see :meth:`answer`)."""
+        them, else written (start it at -1; see :func:`~robkinet.kinematics.kernels.answer_batch`).
+        ``propose(first, last)``, where given, writes rows ``[first, last)`` of ``C`` first, in
+        the same schedule (:func:`_in_parts`: a part's targets are answered once it is proposed)."""
         n = C.shape[0]
         Q = np.empty((n, self.out_dim))
         ok = np.empty(n, dtype=np.bool_)
@@ -421,19 +412,10 @@ class Plan:
         if span is None:
             span = np.empty((n, 2), dtype=np.int64)
             span[:, 0], span[:, 1] = 0, self.candidates
-        return Q, ok, which, orders, span
-
-    def _answerer(self, C, T, npdt, refine, Q, ok, which, orders, span):
-        """``answer(first, last)``: :func:`~robkinet.kinematics.kernels.answer_batch` of the
-        targets ``[first, last)`` into the outputs."""
         args = (C, T, self.starts(npdt))
         rest = (span, bool(refine), npdt is np.float32, *self._answer_args[npdt], Q, ok, which,
                 orders)
-        return lambda first, last: self.k.answer_batch(*args, first, last, *rest)
-
-    def _counted(self, refine, Q, ok, which) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(Q, ok, which)``, counted in :data:`calls`."""
-        n = len(ok)
+        _in_parts(n, propose, lambda first, last: self.k.answer_batch(*args, first, last, *rest))
         calls["lean"] += n
         if refine:
             calls["restarts"] += (int(which[0] >= self.heads or not ok[0]) if n == 1 else
@@ -460,6 +442,11 @@ class Plan:
             s = base.every_restart_start(self.scenario, like)
             got = self._starts[key] = np.ascontiguousarray(s.numpy(), dtype=np.float64)
         return got
+
+
+def answers_dtype(targets: torch.Tensor):
+    """The numpy dtype of the answers for ``targets``: the targets' own (float32 or float64)."""
+    return np.float32 if targets.dtype == torch.float32 else np.float64
 
 
 _NO_DH = np.zeros((4, 6))
